@@ -324,6 +324,16 @@ def test_shortfall_says_how_many_marks_fit(tmp_path: Path) -> None:
     assert "3 of 5 marks fit" in cells[2]  # instance 0, iteration 2
 
 
+def test_a_zoomed_call_shows_the_part_of_the_image_it_shows(tmp_path: Path) -> None:
+    trace = _trace()
+    folder = _folder(tmp_path, trace)
+    assert "zoom:" not in render_report(trace, folder)  # every call saw the whole image
+    trace["iterations"][1]["view"] = [4.2, 3, 20.6, 15]
+    cells = render_report(trace, folder).split('<div class="cell card">')
+    assert [i for i, c in enumerate(cells) if "zoom:" in c] == [2]
+    assert "zoom: x 4–21, y 3–15" in cells[2]
+
+
 def test_failed_run_still_renders(tmp_path: Path) -> None:
     trace = _trace()
     trace.update(

@@ -59,6 +59,9 @@ class CallRecord:
     image_file: str | None = None  # set once the image is on disk (``image`` is then empty)
     best: tuple[float, ...] | None = None  # the instance's top-ranked candidate so far
     answer: tuple[float, ...] | None = None  # its estimate after this call (config.answer)
+    # the part of the image as given that the call's image shows, (x0, y0, x1, y1) in its
+    # pixels; None: the whole image (a zoomed call shows a crop, upscaled)
+    view: tuple[float, float, float, float] | None = None
 
     @property
     def image_name(self) -> str:
@@ -90,6 +93,7 @@ class CallRecord:
             "finish_reason": self.finish_reason,
             "cached": self.cached,
             "stage": self.stage,
+            "view": None if self.view is None else [float(v) for v in self.view],
         }
 
 
@@ -288,6 +292,7 @@ _CALL_FIELDS: dict[str, tuple[type, ...]] = {
     "latency_s": _NUMBER,
     "usage": (dict,),
     "request_sha256": (str,),
+    "view": (list, type(None)),
 }
 
 

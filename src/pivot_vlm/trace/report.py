@@ -382,6 +382,14 @@ def _cell(r: Mapping[str, Any], folder: Path) -> str:
             + esc(why)
             + "</div>"
         )
+    view = as_list(r.get("view"))
+    if len(view) == 4:
+        badges.append(
+            '<span class="badge" title="the image shows this part of the input, upscaled; '
+            'marks and actions are in pixels of the input">'
+            f"zoom: x {esc(_px(view[0]))}–{esc(_px(view[2]))}, "
+            f"y {esc(_px(view[1]))}–{esc(_px(view[3]))}</span>"
+        )
     if badges:
         out.append(f"<div>{' '.join(badges)}</div>")
     if r.get("error"):
@@ -409,6 +417,10 @@ def _cell(r: Mapping[str, Any], folder: Path) -> str:
         )
     out.append("</div>")
     return "\n".join(out)
+
+
+def _px(value: Any) -> str:
+    return f"{value:.0f}" if isinstance(value, (int, float)) and not isinstance(value, bool) else "?"
 
 
 def _brief_cell(r: Mapping[str, Any]) -> str:

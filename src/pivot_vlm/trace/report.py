@@ -420,7 +420,8 @@ def _cell(r: Mapping[str, Any], folder: Path) -> str:
 
 
 def _px(value: Any) -> str:
-    return f"{value:.0f}" if isinstance(value, (int, float)) and not isinstance(value, bool) else "?"
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    return f"{value:.0f}" if number else "?"
 
 
 def _brief_cell(r: Mapping[str, Any]) -> str:

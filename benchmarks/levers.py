@@ -6,6 +6,11 @@ oracles ``oracle-perfect`` and ``oracle-noisy`` and the ``default`` profile. Pri
 / W ± s.e.m. over the scenes; the scenes are the same for every row, so rows compare paired.
 
     python benchmarks/levers.py [--scenes 48] [--rows init,answer,aggregate,spread]
+    python benchmarks/levers.py --rows area --base preset=default,radius=8
+    python benchmarks/levers.py --rows area --base preset=default,width=1280,height=480
+
+``--base`` also takes the scene's ``width``/``height`` and ``half`` (``quality.HALF``) and the
+marks' ``radius`` in pixels.
 """
 
 from __future__ import annotations
@@ -26,6 +31,10 @@ ROWS: dict[str, tuple[tuple[str, dict[str, Any]], ...]] = {
     "answer": (("answer=mean", {"answer": "mean"}), ("answer=votes", {"answer": "votes"})),
     "aggregate": tuple((f"aggregate={a}", {"aggregate": a}) for a in ("median", "pool", "vlm")),
     "spread": tuple((f"spread={s}", {"spread": s}) for s in (0.7, 0.85, 1.25)),
+    "area": (
+        ("init_samples=25", {"init_samples": 25}),
+        ("init_samples=area", {"init_samples": "area"}),
+    ),
 }
 
 

@@ -32,7 +32,7 @@ from PIL import Image, ImageDraw
 
 from pivot_vlm import NoAnswerError, PivotConfig, PointJudge, SimVLM, run
 from pivot_vlm.engine.presets import preset_config
-from pivot_vlm.prompting.render import mark_radius
+from pivot_vlm.prompting.render import MarkStyle, mark_radius
 
 W, H = 640, 480
 ITERATIONS = (1, 2, 3, 4, 5)
@@ -71,49 +71,67 @@ BY_CALLS: tuple[tuple[int, int, dict[str, Any]], ...] = (
     (5, 3, {"early_stop": 0.03}),
 )
 OPTIMIZER_FIELDS = ("samples", "init_samples", "spread", "min_std", "shrink")
+# settings that shape the scene, not the run: its size and the target's half-size (a fraction
+# of the width; "small" scenes keep the target within 2 % of the image's area)
+SCENE_FIELDS = ("width", "height", "half")
+HALF = {"issue": (0.03, 0.06), "small": (0.01, 0.03)}
 
 
 def config(n: int, e: int, seed: int, settings: dict[str, Any]) -> PivotConfig:
     """A config from a preset (``settings["preset"]``, default: the library's defaults) with
-    ``settings`` on top; optimizer fields (samples, init_samples, spread, …) go there."""
-    settings = dict(settings)
+    ``settings`` on top; optimizer fields (samples, init_samples, spread, …) go there and
+    ``radius`` (pixels) into the marks' style."""
+    settings = {k: v for k, v in settings.items() if k not in SCENE_FIELDS}
     name = settings.pop("preset", None)
     opt = {k: settings.pop(k) for k in OPTIMIZER_FIELDS if k in settings}
+    if "radius" in settings:
+        settings["style"] = MarkStyle(radius=settings.pop("radius"))
     return preset_config(name, iterations=n, parallel=e, seed=seed, optimizer=opt, **settings)
 
 
-def scene(seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """A seeded 960×640 scene with one target shape; (image, target centre)."""
+def scene(
+    seed: int, size: tuple[int, int] = (SW, SH), half: str = "issue"
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """A seeded scene (default 960×640) with one target shape; (image, target centre, the
+    target's half-size in pixels). ``half`` names the range of half-sizes (``HALF``)."""
+    sw, sh = size
     rng = np.random.default_rng(20_000 + seed)
-    target = rng.uniform([0.1 * SW, 0.1 * SH], [0.9 * SW, 0.9 * SH])
-    img = Image.fromarray(rng.integers(90, 160, (SH // 8, SW // 8, 3), np.uint8)).resize((SW, SH))
-    size = rng.uniform(0.03, 0.06) * SW
-    box = [*(target - size), *(target + size)]
+    target = rng.uniform([0.1 * sw, 0.1 * sh], [0.9 * sw, 0.9 * sh])
+    img = Image.fromarray(rng.integers(90, 160, (sh // 8, sw // 8, 3), np.uint8)).resize((sw, sh))
+    lo, hi = HALF[half]
+    size_px = rng.uniform(lo, hi) * sw
+    box = [*(target - size_px), *(target + size_px)]
     color = tuple(int(c) for c in rng.integers(0, 256, 3))
     draw = ImageDraw.Draw(img)
     (draw.ellipse if rng.random() < 0.5 else draw.rectangle)(box, fill=color)
-    return np.asarray(img), target
+    return np.asarray(img), target, float(size_px)
 
 
-def scene_floor(vlm: SimVLM, target: np.ndarray, w: int, h: int) -> float:
+def scene_floor(
+    vlm: SimVLM, target: np.ndarray, w: int, h: int, radius: float | None = None
+) -> float:
     """The error the bias alone causes: from the target to the markable point nearest to
     where the simulator believes the target is (marks stay inside the image)."""
-    r = mark_radius(w, h)
+    r = mark_radius(w, h) if radius is None else radius
     believed = np.clip(target + vlm.bias_px(w), [r, r], [w - r, h - r])
     return float(np.linalg.norm(believed - target)) / w
 
 
-def scene_run(job: tuple[str, int, int, int, dict[str, Any]]) -> tuple[float, float, float]:
-    """(error / W, calls, floor) of one run on one scene (error NaN: no answer at all)."""
+def scene_run(job: tuple[str, int, int, int, dict[str, Any]]) -> tuple[float, ...]:
+    """(error / W, calls, floor, hit) of one run on one scene (error NaN: no answer at all;
+    hit: the answer inside the target's box)."""
     profile, seed, n, e, settings = job
-    img, target = scene(seed)
+    sw, sh = settings.get("width", SW), settings.get("height", SH)
+    img, target, half = scene(seed, (sw, sh), settings.get("half", "issue"))
     vlm = SimVLM(PointJudge(*target), profile, seed=seed)
-    floor = scene_floor(vlm, target, SW, SH)
+    floor = scene_floor(vlm, target, sw, sh, settings.get("radius"))
     try:
         result = run(img, "Point at the shape.", vlm, config=config(n, e, seed, settings))
     except NoAnswerError as exc:
-        return np.nan, float(exc.calls), floor
-    return float(np.hypot(*(np.array(result.pixel) - target))) / SW, float(result.calls), floor
+        return np.nan, float(exc.calls), floor, 0.0
+    off = np.array(result.pixel) - target
+    hit = float(np.all(np.abs(off) <= half))
+    return float(np.hypot(*off)) / sw, float(result.calls), floor, hit
 
 
 def measure(
@@ -122,7 +140,7 @@ def measure(
     cells: tuple[tuple[int, int, dict[str, Any]], ...],
     scenes: int,
 ) -> dict[tuple[str, int], np.ndarray]:
-    """(profile, cell index) → array (scenes, 3) of error, calls, floor."""
+    """(profile, cell index) → array (scenes, 4) of error, calls, floor, hit."""
     keys = [(p, i) for p in profiles for i in range(len(cells))]
     jobs = [(p, s, *cells[i][:2], cells[i][2]) for p, i in keys for s in range(scenes)]
     out = np.array(list(pool.map(scene_run, jobs, chunksize=4)))

@@ -147,3 +147,18 @@ def test_sampling_properties(
         if step.distribution is not None:
             assert np.all(step.distribution.mean >= space.low - 1e-9)
             assert np.all(step.distribution.mean <= space.high + 1e-9)
+
+
+def test_init_samples_area_scales_with_image_and_radius() -> None:
+    cfg = OptimizerConfig(init_samples="area")
+    # 25 marks of the default radius (0.022 of the shorter side) cover 2.5 % of 960x640
+    assert cfg.samples_at(0, (960, 640), 0.022 * 640) == 25
+    assert cfg.samples_at(0, (960, 640), 8.0) == 76  # a smaller radius: more marks
+    assert cfg.samples_at(0, (1280, 480), 0.022 * 480) == 44  # a longer image: more
+    assert cfg.samples_at(0, (960, 640), 40.0) == 10  # never fewer than later iterations
+    assert cfg.samples_at(0, (4000, 4000), 2.0) == 99  # nor more than labels allow
+    assert cfg.samples_at(1, (960, 640), 8.0) == 10
+    opt = make(960, 640, radius=8.0, init_samples="area")
+    assert len(opt.ask().labels) == 76
+    with pytest.raises(ConfigError, match="init_samples must be an integer or 'area'"):
+        OptimizerConfig(init_samples="lots")  # type: ignore[arg-type]

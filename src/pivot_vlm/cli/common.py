@@ -42,11 +42,12 @@ SamplesOpt = Annotated[
     ),
 ]
 InitOpt = Annotated[
-    int | None,
+    str | None,
     typer.Option(
         "--init-samples",
         help="Candidates in the first iteration (default 25; M when --samples or "
-        "--preset paper is given).",
+        "--preset paper is given), or area: as many as cover 2.5 % of the image with marks "
+        "of the run's radius.",
         show_default=False,
     ),
 ]

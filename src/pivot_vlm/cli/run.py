@@ -102,7 +102,7 @@ def _config(
     radius: float | None = None,
     preset: str | None = None,
     samples: int | None = None,
-    init_samples: int | None = None,
+    init_samples: int | str | None = None,
     spread: float | None = None,
     **fields: Any,
 ) -> PivotConfig:
@@ -117,6 +117,8 @@ def _config(
         style = MarkStyle(radius=radius)
     except ConfigError as exc:
         raise ConfigError(str(exc).replace("MarkStyle.radius", "--radius")) from None
+    if isinstance(init_samples, str) and init_samples.strip().isdigit():
+        init_samples = int(init_samples)
     given = {"samples": samples, "init_samples": init_samples, "spread": spread}
     optimizer = {k: v for k, v in given.items() if v is not None}
     if samples is not None and init_samples is None:  # M given: the first iteration too, as

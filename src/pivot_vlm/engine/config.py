@@ -103,7 +103,7 @@ class PivotConfig:
         get_format(self.point_format)
         check_float("init_std", self.init_std, 0.0, 1.0, low_open=True)
         opt = self.optimizer
-        smallest = min(opt.samples, opt.init_samples or opt.samples)
+        smallest = opt.fewest
         if self.top_k > smallest:
             raise ConfigError(
                 f"top_k must be at most the number of samples ({smallest}), got {self.top_k}"
@@ -114,7 +114,7 @@ class PivotConfig:
 
     def check_instruction(self, instruction: str) -> None:
         """ConfigError unless this run's prompt holds ``instruction`` (within its size limit)."""
-        most = max(self.optimizer.samples, self.optimizer.init_samples or 0)
+        most = self.optimizer.most
         self.template().render(instruction, k=self.top_k, labels=range(1, most + 1))
 
     def marks_radius(

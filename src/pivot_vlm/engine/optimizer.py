@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import Literal
 
 import numpy as np
 
@@ -26,6 +27,9 @@ from pivot_vlm.validation import check_float, check_int
 
 # the first iteration's count in PivotConfig's default optimizer (docs/benchmarks.md, issue 13)
 DEFAULT_INIT_SAMPLES = 25
+# init_samples="area": the first iteration's marks cover this fraction of the image (25 marks
+# of the default radius cover 2.5 % of issue 13's 960x640 scenes)
+AREA_COVERAGE = 0.025
 
 
 @dataclass(frozen=True)
@@ -33,7 +37,9 @@ class OptimizerConfig:
     """How one instance samples and refits.
 
     ``samples`` candidates per iteration (``init_samples`` on the first, which covers the whole
-    space; None: ``samples``, as the paper; ``PivotConfig``'s default is 25); ``min_std`` is the
+    space; None: ``samples``, as the paper; ``PivotConfig``'s default is 25; ``"area"``: as many
+    as cover :data:`AREA_COVERAGE` of the image with marks of the run's radius, at least
+    ``samples`` and at most 99, so a smaller radius or a longer image gets more); ``min_std`` is the
     spread floor as a fraction of each dimension's extent; ``shrink`` scales the spread when the
     VLM picks a single candidate; ``gap`` is the least empty space between two circles, in
     radii; ``max_tries`` bounds the rounds of re-sampling (each widens the spread by ``widen``)
@@ -43,7 +49,7 @@ class OptimizerConfig:
     """
 
     samples: int = 10
-    init_samples: int | None = None
+    init_samples: int | Literal["area"] | None = None
     covariance: CovarianceType = "isotropic"
     min_std: float = 0.01
     shrink: float = 0.5
@@ -54,7 +60,11 @@ class OptimizerConfig:
 
     def __post_init__(self) -> None:
         check_int("samples", self.samples, 1, 99)
-        if self.init_samples is not None:
+        if self.init_samples is not None and self.init_samples != "area":
+            if isinstance(self.init_samples, str):
+                raise ConfigError(
+                    f"init_samples must be an integer or 'area', got {self.init_samples!r}"
+                )
             check_int("init_samples", self.init_samples, 1, 99)
         if self.covariance not in COVARIANCE_TYPES:
             raise ConfigError(
@@ -67,10 +77,30 @@ class OptimizerConfig:
         check_float("widen", self.widen, 1.0, 10.0)
         check_float("spread", self.spread, 0.0, 10.0, low_open=True)
 
-    def samples_at(self, iteration: int) -> int:
-        if iteration == 0 and self.init_samples is not None:
-            return self.init_samples
-        return self.samples
+    def samples_at(
+        self, iteration: int, image_size: tuple[int, int] = (0, 0), radius: float = 1.0
+    ) -> int:
+        """Candidates on ``iteration``; ``init_samples="area"`` reads the image's size and
+        the marks' radius (pixels)."""
+        if iteration != 0 or self.init_samples is None:
+            return self.samples
+        if self.init_samples == "area":
+            w, h = image_size
+            count = round(AREA_COVERAGE * w * h / (np.pi * max(radius, 1e-9) ** 2))
+            return int(np.clip(count, self.samples, 99))
+        return self.init_samples
+
+    @property
+    def fewest(self) -> int:
+        """The fewest candidates any iteration asks for."""
+        first = self.init_samples
+        return self.samples if first is None or first == "area" else min(self.samples, first)
+
+    @property
+    def most(self) -> int:
+        """The most candidates any iteration may ask for."""
+        first = self.init_samples
+        return 99 if first == "area" else max(self.samples, first or 0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -143,7 +173,7 @@ class PivotOptimizer:
         """Sample this iteration's candidates; call ``tell`` before asking again."""
         if self._pending is not None:
             raise RuntimeError("ask() called twice without tell()")
-        n = self.config.samples_at(self.iteration)
+        n = self.config.samples_at(self.iteration, self.image_size, self.radius)
         actions, marks = self._sample_spaced(n)
         labels = tuple(range(1, len(marks) + 1))
         marks = tuple(replace(m, label=lab) for lab, m in zip(labels, marks, strict=True))

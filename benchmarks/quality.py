@@ -16,6 +16,7 @@ the aggregation call, early stopping) so the cheapest configuration meeting an e
 can be read off. Error is |answer − target centre| / W, mean over the scenes.
 
     python benchmarks/quality.py [--scenes 24] [--answer best] [--aggregate fit] [--preset X]
+    python benchmarks/quality.py --no-table --calls 3×3,5×3   # only those rows of calls
     python benchmarks/quality.py --grid [--tasks 200] [--profile default] [--workers 2]
 """
 
@@ -68,7 +69,12 @@ BY_CALLS: tuple[tuple[int, int, dict[str, Any]], ...] = (
     (3, 3, {}),
     (3, 3, {"aggregate": "vlm"}),
     (3, 3, {"early_stop": 0.05}),
+    (5, 3, {}),
     (5, 3, {"early_stop": 0.03}),
+    (3, 3, {"agree_stop": 0.02}),
+    (3, 3, {"agree_stop": 0.05}),
+    (5, 3, {"agree_stop": 0.02}),
+    (5, 3, {"agree_stop": 0.05}),
 )
 OPTIMIZER_FIELDS = ("samples", "init_samples", "spread", "min_std", "shrink")
 # settings that shape the scene, not the run: its size and the target's half-size (a fraction
@@ -155,18 +161,21 @@ def mean_sem(x: np.ndarray) -> tuple[float, float]:
 def issue_tables(args: argparse.Namespace, settings: dict[str, Any]) -> None:
     start = time.perf_counter()
     cells = tuple((n, e, settings) for n, e in CELLS)
-    by_calls = tuple((n, e, {**settings, **extra}) for n, e, extra in BY_CALLS)
+    wanted = args.calls.split(",")
+    rows = [(n, e, x) for n, e, x in BY_CALLS if any(w in _label(n, e, x) for w in wanted)]
+    by_calls = tuple((n, e, {**settings, **extra}) for n, e, extra in rows)
     with ProcessPoolExecutor(args.workers) as pool:
-        table = measure(pool, PROFILES, cells, args.scenes)
+        table = {} if args.no_table else measure(pool, PROFILES, cells, args.scenes)
         costs = measure(pool, PROFILES, by_calls, args.scenes) if not args.no_calls else {}
     shown = ", ".join(f"{k}={v}" for k, v in settings.items()) or "library defaults"
     print(
         f"SIMULATED oracles and profile; {args.scenes} scenes {SW}x{SH}, one target each; "
         f"{shown}; {time.perf_counter() - start:.0f} s"
     )
-    print("error / W (± s.e.m. over the scenes) and calls per run (mean)")
-    print(f"{'profile':15s} {'N×E':5s} {'official demo (issue)':>22s} {'pivot-vlm':>22s}")
-    for p in PROFILES:
+    if table:
+        print("error / W (± s.e.m. over the scenes) and calls per run (mean)")
+        print(f"{'profile':15s} {'N×E':5s} {'official demo (issue)':>22s} {'pivot-vlm':>22s}")
+    for p in PROFILES if table else ():
         floor = table[(p, 0)][:, 2].mean()
         for i, (n, e) in enumerate(CELLS):
             m, s = mean_sem(table[(p, i)][:, 0])
@@ -181,13 +190,17 @@ def issue_tables(args: argparse.Namespace, settings: dict[str, Any]) -> None:
     print("\nerror / W against calls spent (mean calls per run; early stopping varies them)")
     head = "".join(f"{p:>24s}" for p in PROFILES)
     print(f"{'configuration':28s}{head}")
-    for i, (n, e, extra) in enumerate(BY_CALLS):
-        label = f"{n}×{e}" + "".join(f" {k}={v}" for k, v in extra.items())
+    for i, (n, e, extra) in enumerate(rows):
+        label = _label(n, e, extra)
         row = ""
         for p in PROFILES:
             m, s = mean_sem(costs[(p, i)][:, 0])
             row += f"{m:>11.4f} ±{s:.4f} ({costs[(p, i)][:, 1].mean():4.1f})"
         print(f"{label:28s}{row}")
+
+
+def _label(n: int, e: int, extra: dict[str, Any]) -> str:
+    return f"{n}×{e}" + "".join(f" {k}={v}" for k, v in extra.items())
 
 
 def task(args: tuple[int, str, dict[str, Any]]) -> tuple[float, np.ndarray]:
@@ -261,6 +274,7 @@ def grid(args: argparse.Namespace, settings: dict[str, Any]) -> None:
 def settings_from(args: argparse.Namespace) -> dict[str, Any]:
     """The settings given on the command line (the rest stay the preset's)."""
     names = ("preset", "answer", "aggregate", "samples", "init_samples", "spread", "early_stop")
+    names += ("agree_stop",)
     return {k: getattr(args, k) for k in names if getattr(args, k) is not None}
 
 
@@ -269,11 +283,18 @@ def main() -> None:
     ap.add_argument("--grid", action="store_true", help="the original N×E grid, one profile")
     ap.add_argument("--scenes", type=int, default=24)
     ap.add_argument("--no-calls", action="store_true", help="skip error against calls")
+    ap.add_argument("--no-table", action="store_true", help="skip the issue's table")
+    ap.add_argument(
+        "--calls",
+        default="",
+        help="only the rows of calls whose label has one of these (comma-separated)",
+    )
     ap.add_argument("--preset", default=None)
     ap.add_argument("--answer", default=None)
     ap.add_argument("--aggregate", default=None)
     ap.add_argument("--spread", type=float, default=None)
     ap.add_argument("--early-stop", type=float, default=None)
+    ap.add_argument("--agree-stop", type=float, default=None)
     ap.add_argument("--tasks", type=int, default=200)
     ap.add_argument("--profile", default="default")
     ap.add_argument("--samples", type=int, default=None)

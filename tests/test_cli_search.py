@@ -23,3 +23,18 @@ def test_init_samples_area_flag(photo: Path, tmp_path: Path) -> None:
         "run", str(photo), "x", "--vlm", "sim", "--sim-target", "5,5", "--init-samples", "lots"
     )
     assert "--init-samples must be an integer or 'area'" in one_line_error(bad)
+
+
+def test_agree_stop_flag(photo: Path, tmp_path: Path) -> None:
+    out = tmp_path / "agree"
+    done = cli(
+        "run", str(photo), "the mug", "--vlm", "sim:perfect", "--sim-target", "100,80",
+        "-n", "6", "-e", "3", "--agree-stop", "0.05", "--out", str(out), "--json",
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    trace = json.loads((out / "trace.json").read_text())
+    assert trace["config"]["agree_stop"] == 0.05
+    assert {i["stop"] for i in trace["answer"]["instances"]} == {"agreed"}
+    assert len(trace["iterations"]) < 18
+    bad = cli("run", str(photo), "x", "--vlm", "sim", "--sim-target", "5,5", "--agree-stop", "2")
+    assert "--agree-stop" in one_line_error(bad)

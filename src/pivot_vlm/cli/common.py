@@ -100,6 +100,15 @@ EarlyOpt = Annotated[
     float | None,
     typer.Option("--early-stop", help="Stop an instance once its spread is below this fraction."),
 ]
+AgreeOpt = Annotated[
+    float | None,
+    typer.Option(
+        "--agree-stop",
+        help="Stop every instance once their answers lie within this fraction of the image "
+        "of their mean (checked after each iteration).",
+        show_default=False,
+    ),
+]
 MaxCallsOpt = Annotated[int | None, typer.Option("--max-calls", help="Most VLM calls for the run.")]
 FormatOpt = Annotated[
     str, typer.Option("--image-format", help="Image sent to the VLM: png | jpeg.")

@@ -14,6 +14,7 @@ import typer
 
 from pivot_vlm.cli.common import (
     AggOpt,
+    AgreeOpt,
     AnswerOpt,
     ConcurrencyOpt,
     EarlyOpt,
@@ -274,6 +275,7 @@ def run_cmd(
         typer.Option("--layout", help="Order of the prompt's parts: preamble,image,task or P-I-T."),
     ] = ",".join(DEFAULT_LAYOUT),
     early_stop: EarlyOpt = None,
+    agree_stop: AgreeOpt = None,
     max_calls: MaxCallsOpt = None,
     image_format: FormatOpt = "jpeg",
     max_side: MaxSideOpt = DEFAULT_MAX_SIDE,
@@ -324,6 +326,7 @@ def run_cmd(
             prompt=prompt,
             layout=layout,
             early_stop=early_stop,
+            agree_stop=agree_stop,
             max_calls=max_calls,
             image_format=image_format,
             max_side=max_side or None,

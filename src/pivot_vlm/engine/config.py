@@ -43,7 +43,10 @@ class PivotConfig:
     iteration's count, covariance, spread floor); ``answer`` is each instance's estimate and
     ``aggregate`` how the instances' estimates combine (``engine.answers``); ``top_k`` labels
     are asked for per query; ``early_stop`` ends an instance once its spread falls below that
-    fraction of the space; ``max_calls`` caps the VLM calls of the whole run and ``max_cost``
+    fraction of the space; ``agree_stop`` ends every instance once, after an iteration, all
+    instances' answers lie within that fraction of the space of their common mean
+    (``engine.agreement``; the instances then go in step; no effect with one instance);
+    ``max_calls`` caps the VLM calls of the whole run and ``max_cost``
     its spend in USD (no call starts once it is reached; calls already in flight finish, so
     parallel instances can pass it by a few calls); ``prompt`` names a built-in template or is
     one; ``layout`` orders preamble, image and task; ``init="direct"`` starts every instance
@@ -62,6 +65,7 @@ class PivotConfig:
     top_k: int = 3
     seed: int = 0
     early_stop: float | None = None
+    agree_stop: float | None = None
     max_calls: int | None = None
     max_cost: float | None = None
     prompt: str | PromptTemplate = "default"
@@ -90,6 +94,8 @@ class PivotConfig:
             raise ConfigError(f"answer must be one of {ANSWERS}, got {self.answer!r}")
         if self.early_stop is not None:
             check_float("early_stop", self.early_stop, 0.0, 1.0, low_open=True)
+        if self.agree_stop is not None:
+            check_float("agree_stop", self.agree_stop, 0.0, 1.0, low_open=True)
         if self.max_calls is not None:
             check_int("max_calls", self.max_calls, 1, 10**6)
         if self.max_cost is not None:

@@ -20,6 +20,7 @@ import numpy as np
 from PIL import Image
 
 from pivot_vlm.baselines.direct import ask_point
+from pivot_vlm.engine.agreement import Agreement
 from pivot_vlm.engine.answers import combine, instance_answer
 from pivot_vlm.engine.budget import Budget
 from pivot_vlm.engine.config import PivotConfig
@@ -59,6 +60,7 @@ class _Context:
     on_call: Callable[[CallRecord], None] | None
     fatal: VLMError | None = None  # a failure no later call can escape: the run stops
     context: tuple[ImagePart, ...] = ()  # sent before the current view in every query
+    agree: Agreement | None = None  # agree_stop's shared check of the instances
 
 
 async def arun(
@@ -132,6 +134,9 @@ async def arun(
         ),
         on_call=on_call,
         context=shown,
+        agree=None
+        if config.agree_stop is None or config.parallel == 1
+        else Agreement(config.parallel, config.agree_stop, extent(space)),
     )
     if out_dir is not None:
         ctx.trace.open(out_dir, live=live_trace)  # images go to disk as calls come back
@@ -302,8 +307,18 @@ async def _run_instance(
         rng=rng,
         initial=initial,
     )
-    stop = "iterations"
-    done = 0
+    try:
+        done, stop = await _iterate(ctx, index, opt)
+    finally:  # also on failure: no instance waits for this one to agree
+        if ctx.agree is not None:
+            ctx.agree.leave(index, instance_answer(opt, cfg.answer))
+    answer = instance_answer(opt, cfg.answer)
+    return InstanceResult(index, answer, done, stop, tuple(opt.votes))
+
+
+async def _iterate(ctx: _Context, index: int, opt: PivotOptimizer) -> tuple[int, str]:
+    """One instance's iterations: how many were done and why they stopped."""
+    cfg, stop, done = ctx.config, "iterations", 0
     for it in range(cfg.iterations):
         if (exhausted := ctx.budget.take()) is not None:
             stop = exhausted
@@ -328,8 +343,11 @@ async def _run_instance(
         if cfg.early_stop is not None and not step.kept and opt.spread < cfg.early_stop:
             stop = "converged"
             break
-    answer = instance_answer(opt, cfg.answer)
-    return InstanceResult(index, answer, done, stop, tuple(opt.votes))
+        if ctx.agree is not None and it < cfg.iterations - 1:
+            if await ctx.agree.report(index, it, instance_answer(opt, cfg.answer)):
+                stop = "agreed"
+                break
+    return done, stop
 
 
 async def _query(

@@ -109,6 +109,37 @@ AgreeOpt = Annotated[
         show_default=False,
     ),
 ]
+ZoomOpt = Annotated[
+    bool,
+    typer.Option(
+        "--zoom",
+        help="From the second iteration on, show each query the crop around its distribution "
+        "(mean ± 3σ), upscaled, with smaller marks (point space; beyond the paper; off by "
+        "default).",
+    ),
+]
+ZoomMinOpt = Annotated[
+    float | None,
+    typer.Option(
+        "--zoom-min",
+        help="--zoom's smallest crop, a fraction of the image's sides (default 0.25; implies "
+        "--zoom).",
+        show_default=False,
+    ),
+]
+
+
+def zoom_setting(zoom: bool, zoom_min: float | None) -> float | None:
+    """``PivotConfig.zoom`` from ``--zoom``/``--zoom-min``: None (off) or the smallest crop."""
+    from pivot_vlm.prompting.zoom import DEFAULT_MIN_FRAC
+
+    if zoom_min is not None:
+        if not 0.0 < zoom_min <= 1.0:  # NaN fails too
+            raise ConfigError(f"--zoom-min must be a fraction in (0, 1], got {zoom_min}")
+        return zoom_min
+    return DEFAULT_MIN_FRAC if zoom else None
+
+
 MaxCallsOpt = Annotated[int | None, typer.Option("--max-calls", help="Most VLM calls for the run.")]
 FormatOpt = Annotated[
     str, typer.Option("--image-format", help="Image sent to the VLM: png | jpeg.")

@@ -44,6 +44,8 @@ from pivot_vlm.cli.common import (
     TemperatureOpt,
     TopKOpt,
     VlmOpt,
+    ZoomMinOpt,
+    ZoomOpt,
     cli_errors,
     err,
     judge_from_flags,
@@ -51,6 +53,7 @@ from pivot_vlm.cli.common import (
     parse_floats,
     resolve_spec,
     truth_from_flags,
+    zoom_setting,
 )
 from pivot_vlm.cli.providers import ProviderFlags, provider_flags
 from pivot_vlm.datasets.gallery import EXAMPLES, get_example
@@ -276,6 +279,8 @@ def run_cmd(
     ] = ",".join(DEFAULT_LAYOUT),
     early_stop: EarlyOpt = None,
     agree_stop: AgreeOpt = None,
+    zoom: ZoomOpt = False,
+    zoom_min: ZoomMinOpt = None,
     max_calls: MaxCallsOpt = None,
     image_format: FormatOpt = "jpeg",
     max_side: MaxSideOpt = DEFAULT_MAX_SIDE,
@@ -327,6 +332,7 @@ def run_cmd(
             layout=layout,
             early_stop=early_stop,
             agree_stop=agree_stop,
+            zoom=zoom_setting(zoom, zoom_min),
             max_calls=max_calls,
             image_format=image_format,
             max_side=max_side or None,
@@ -374,6 +380,8 @@ def example_cmd(
     preset: PresetOpt = None,
     top_k: TopKOpt = 3,
     seed: SeedOpt = 0,
+    zoom: ZoomOpt = False,
+    zoom_min: ZoomMinOpt = None,
     out: OutOpt = None,
     as_json: JsonOpt = False,
     sim_latency: LatencyOpt = None,
@@ -394,6 +402,7 @@ def example_cmd(
             preset=preset,
             top_k=top_k,
             seed=seed,
+            zoom=zoom_setting(zoom, zoom_min),
         )
         img = ex.image()
         model = make_vlm(vlm, judge=ex.judge(), seed=seed, latency_s=sim_latency)

@@ -52,6 +52,10 @@ class PivotConfig:
     one; ``layout`` orders preamble, image and task; ``init="direct"`` starts every instance
     from the VLM's own direct answer in ``point_format`` (a Gaussian of ``init_std`` × the
     space's extent around it; uniform if it gives none) instead of the whole space.
+    ``zoom`` (beyond the paper; None: off) makes every query of an instance with a fitted
+    distribution show the crop around it (mean ± 3σ, the image's aspect ratio, sides at
+    least ``zoom`` × the image's), upscaled to the working size with marks at the working
+    radius (``prompting.zoom``); it needs a space whose actions are image pixels.
     ``image_format``/``max_side`` say how the annotated image is sent: a larger image is
     downscaled once, before drawing, to ``max_side`` pixels on its longer side (None: never),
     which every hosted VLM would do anyway; answers stay in pixels of the image as given.
@@ -66,6 +70,7 @@ class PivotConfig:
     seed: int = 0
     early_stop: float | None = None
     agree_stop: float | None = None
+    zoom: float | None = None
     max_calls: int | None = None
     max_cost: float | None = None
     prompt: str | PromptTemplate = "default"
@@ -96,6 +101,8 @@ class PivotConfig:
             check_float("early_stop", self.early_stop, 0.0, 1.0, low_open=True)
         if self.agree_stop is not None:
             check_float("agree_stop", self.agree_stop, 0.0, 1.0, low_open=True)
+        if self.zoom is not None:
+            check_float("zoom", self.zoom, 0.0, 1.0, low_open=True)
         if self.max_calls is not None:
             check_int("max_calls", self.max_calls, 1, 10**6)
         if self.max_cost is not None:

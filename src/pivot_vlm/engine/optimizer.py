@@ -169,12 +169,23 @@ class PivotOptimizer:
             return 1.0
         return float(np.max(self.distribution.std / np.maximum(self._extent, 1e-12)))
 
-    def ask(self) -> Candidates:
-        """Sample this iteration's candidates; call ``tell`` before asking again."""
+    def ask(
+        self,
+        bounds: tuple[float, float, float, float] | None = None,
+        radius: float | None = None,
+    ) -> Candidates:
+        """Sample this iteration's candidates; call ``tell`` before asking again.
+
+        ``bounds`` (x0, y0, x1, y1 pixels; default: the whole image) is where the marks must
+        lie and ``radius`` their radius (default: the optimizer's): a zoomed query shows
+        only a crop, with smaller marks in pixels of the image as given.
+        """
         if self._pending is not None:
             raise RuntimeError("ask() called twice without tell()")
         n = self.config.samples_at(self.iteration, self.image_size, self.radius)
-        actions, marks = self._sample_spaced(n)
+        w, h = self.image_size
+        box = (0.0, 0.0, float(w), float(h)) if bounds is None else bounds
+        actions, marks = self._sample_spaced(n, box, self.radius if radius is None else radius)
         labels = tuple(range(1, len(marks) + 1))
         marks = tuple(replace(m, label=lab) for lab, m in zip(labels, marks, strict=True))
         self._pending = Candidates(self.iteration, actions, labels, marks, n - len(marks))
@@ -222,9 +233,11 @@ class PivotOptimizer:
             return self.space.sample(self.rng, n)
         return self.space.clip(self.distribution.sample(self.rng, n, widen))
 
-    def _sample_spaced(self, n: int) -> tuple[np.ndarray, list[Mark]]:
-        """Draw until ``n`` marks fit in the image without overlapping, widening as needed."""
-        w, h = self.image_size
+    def _sample_spaced(
+        self, n: int, box: tuple[float, float, float, float], radius: float
+    ) -> tuple[np.ndarray, list[Mark]]:
+        """Draw until ``n`` marks fit in ``box`` without overlapping, widening as needed."""
+        x0, y0, x1, y1 = box
         kept_actions: list[np.ndarray] = []
         kept_marks: list[Mark] = []
         centers = np.empty((0, 2))
@@ -232,10 +245,10 @@ class PivotOptimizer:
         widen = 1.0
         for _ in range(self.config.max_tries):
             draws = self._draw(4 * n, widen)
-            marks = self.space.to_marks(draws, range(len(draws)), self.radius)
+            marks = self.space.to_marks(draws, range(len(draws)), radius)
             for action, mark in zip(draws, marks, strict=True):
                 (x, y), r = mark.center, mark.radius
-                if not (r <= x <= w - r and r <= y <= h - r):
+                if not (x0 + r <= x <= x1 - r and y0 + r <= y <= y1 - r):
                     continue
                 if len(centers):
                     d = np.hypot(centers[:, 0] - x, centers[:, 1] - y)
@@ -251,8 +264,9 @@ class PivotOptimizer:
             if not kept_marks and widen > self.config.widen ** (self.config.max_tries // 2):
                 widen = np.inf  # the fitted spread finds no room at all: sample uniformly
         if not kept_marks:
+            w, h = self.image_size
             raise ConfigError(
-                f"no mark of radius {self.radius:.1f} px fits inside the {w}x{h} image; "
+                f"no mark of radius {radius:.1f} px fits inside the {w}x{h} image; "
                 "use a smaller radius or a larger image"
             )
         return np.stack(kept_actions), kept_marks

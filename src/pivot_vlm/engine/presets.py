@@ -2,7 +2,8 @@
 
 ``paper`` is the algorithm as the paper describes it and as this library ran it before
 issue 13: 10 samples on every iteration (the first included), the fit as it is, each
-instance answering the candidate the VLM ranked first, the instances' answers averaged.
+instance answering the candidate the VLM ranked first, the instances' answers averaged,
+no zoom.
 ``default`` is the library's defaults, ``PivotConfig()``: 25 samples on the first iteration
 and each instance answering its last fit's mean (``docs/benchmarks.md`` says why). An
 explicit ``OptimizerConfig`` is taken as it is: its ``init_samples`` defaults to ``samples``.
@@ -25,6 +26,7 @@ PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType(
             {
                 "answer": "best",
                 "aggregate": "fit",
+                "zoom": None,
                 "optimizer": MappingProxyType({"samples": 10, "init_samples": None, "spread": 1.0}),
             }
         ),

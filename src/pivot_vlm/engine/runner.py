@@ -12,55 +12,30 @@ import asyncio
 import contextlib
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from PIL import Image
 
-from pivot_vlm.baselines.direct import ask_point
 from pivot_vlm.engine.agreement import Agreement
 from pivot_vlm.engine.answers import combine, instance_answer
 from pivot_vlm.engine.budget import Budget
+from pivot_vlm.engine.calls import RunContext, direct_start, error_line, query, record_call
 from pivot_vlm.engine.config import PivotConfig
 from pivot_vlm.engine.distributions import Gaussian
 from pivot_vlm.engine.optimizer import PivotOptimizer
 from pivot_vlm.engine.result import InstanceResult, PivotResult, run_meta
-from pivot_vlm.errors import ConfigError, NoAnswerError, PivotError, VLMError, one_line
+from pivot_vlm.errors import ConfigError, NoAnswerError, PivotError
 from pivot_vlm.judges import outcome, truth_judge
-from pivot_vlm.marks import Mark
-from pivot_vlm.parsing.selection import parse_selection
 from pivot_vlm.prompting.images import ImageSource, downscale, load_image
 from pivot_vlm.prompting.messages import context_parts
-from pivot_vlm.prompting.render import draw_truth, encode_image, render_marks
-from pivot_vlm.prompting.templates import PromptTemplate, build_messages, to_best_first
+from pivot_vlm.prompting.render import draw_truth, render_marks
+from pivot_vlm.prompting.zoom import View, zoom_view
 from pivot_vlm.spaces import ActionSpace, ImagePoint, PixelSpace, extent
 from pivot_vlm.trace.folder import check_writable, write_run
 from pivot_vlm.trace.records import CallRecord, Trace
-from pivot_vlm.usage import Usage
-from pivot_vlm.vlm.base import VLM, ImagePart, closing, request_fingerprint, sent_side
-
-
-@dataclass
-class _Context:
-    """What every call of one run shares."""
-
-    image: Image.Image
-    work: Image.Image
-    scale: float
-    instruction: str
-    space: ActionSpace
-    vlm: VLM
-    config: PivotConfig
-    template: PromptTemplate
-    radius: float
-    budget: Budget
-    trace: Trace
-    on_call: Callable[[CallRecord], None] | None
-    fatal: VLMError | None = None  # a failure no later call can escape: the run stops
-    context: tuple[ImagePart, ...] = ()  # sent before the current view in every query
-    agree: Agreement | None = None  # agree_stop's shared check of the instances
+from pivot_vlm.vlm.base import VLM, closing, sent_side
 
 
 async def arun(
@@ -107,11 +82,16 @@ async def arun(
         space = ImagePoint(w, h)
     elif isinstance(space, type) or (callable(space) and not isinstance(space, ActionSpace)):
         space = space(w, h)  # a factory: a space class, or a function of the image size
+    if config.zoom is not None and not isinstance(space, ImagePoint):
+        raise ConfigError(
+            f"zoom needs a space whose actions are image pixels (point); {type(space).__name__}"
+            " draws marks that a crop of the image may not show whole"
+        )
     if config.init == "direct" and not isinstance(space, PixelSpace):
         raise ConfigError(
             f"init='direct' needs a space with from_pixel(pixel); {type(space).__name__} has none"
         )
-    ctx = _Context(
+    ctx = RunContext(
         image=img,
         work=work,
         scale=scale,
@@ -142,12 +122,12 @@ async def arun(
         ctx.trace.open(out_dir, live=live_trace)  # images go to disk as calls come back
     start = time.perf_counter()
     try:
-        initial = await _direct_start(ctx) if config.init == "direct" else None
+        initial = await direct_start(ctx) if config.init == "direct" else None
         instances = await _run_instances(ctx, initial)
         action = await _aggregate(ctx, instances)
         answer = space.to_marks(action[None, :], [0], ctx.radius)[0]
     except BaseException as exc:  # also Ctrl-C: what was paid for is written before leaving
-        ctx.trace.error = _one_line(exc)
+        ctx.trace.error = error_line(exc)
         ctx.trace.wall_s = time.perf_counter() - start
         if out_dir is not None:
             with contextlib.suppress(PivotError):  # the run's own error is the one to report
@@ -231,57 +211,7 @@ def run(
     return asyncio.run(closing(work, vlm))
 
 
-async def _direct_start(ctx: _Context) -> Gaussian | None:
-    """Ask for a direct point once; the Gaussian around it, or None (start uniform)."""
-    if ctx.budget.take() is not None:
-        return None
-    cfg = ctx.config
-    ans = await ask_point(
-        ctx.vlm,
-        ctx.work,
-        ctx.instruction,
-        fmt=cfg.point_format,
-        scale=ctx.scale,
-        image_format=cfg.image_format,
-        options=dict(cfg.vlm_options),
-    )
-    ctx.budget.pay(ans.usage)
-    initial = None
-    if ans.pixel is not None:
-        assert isinstance(ctx.space, PixelSpace)  # checked before the run
-        mean = ctx.space.clip(ctx.space.from_pixel(ans.pixel)[None, :])[0]
-        std = cfg.init_std * extent(ctx.space)
-        if cfg.optimizer.covariance == "isotropic":
-            std = np.full_like(std, std.max())
-        initial = Gaussian(mean, np.diag(std**2), cfg.optimizer.covariance)
-    ctx.trace.meta["init"] = {
-        "method": "direct",
-        "format": cfg.point_format,
-        "pixel": None if ans.pixel is None else list(ans.pixel),
-    }
-    record = CallRecord(
-        instance=None,
-        index=0,
-        image=ans.image,
-        marks=(),
-        actions=np.empty((0, len(ctx.space.low))),
-        prompt=ans.prompt,
-        response=ans.response,
-        error=ans.error,
-        parsed=(),
-        selected=(),
-        kept=initial is None,
-        distribution=None if initial is None else initial.to_dict(),
-        latency_s=ans.latency_s,
-        usage=ans.usage,
-        request_sha256=request_fingerprint(ans.messages),
-        stage="init",
-    )
-    _record(ctx, record, ctx.trace.init_calls)
-    return initial
-
-
-async def _run_instances(ctx: _Context, initial: Gaussian | None) -> tuple[InstanceResult, ...]:
+async def _run_instances(ctx: RunContext, initial: Gaussian | None) -> tuple[InstanceResult, ...]:
     """All instances concurrently; an instance's failure cancels the others and is raised."""
     seeds = np.random.SeedSequence(ctx.config.seed).spawn(ctx.config.parallel)
     try:
@@ -296,7 +226,7 @@ async def _run_instances(ctx: _Context, initial: Gaussian | None) -> tuple[Insta
 
 
 async def _run_instance(
-    ctx: _Context, index: int, rng: np.random.Generator, initial: Gaussian | None
+    ctx: RunContext, index: int, rng: np.random.Generator, initial: Gaussian | None
 ) -> InstanceResult:
     cfg = ctx.config
     opt = PivotOptimizer(
@@ -316,16 +246,20 @@ async def _run_instance(
     return InstanceResult(index, answer, done, stop, tuple(opt.votes))
 
 
-async def _iterate(ctx: _Context, index: int, opt: PivotOptimizer) -> tuple[int, str]:
+async def _iterate(ctx: RunContext, index: int, opt: PivotOptimizer) -> tuple[int, str]:
     """One instance's iterations: how many were done and why they stopped."""
     cfg, stop, done = ctx.config, "iterations", 0
     for it in range(cfg.iterations):
         if (exhausted := ctx.budget.take()) is not None:
             stop = exhausted
             break
-        cand = opt.ask()
-        record, ranked = await _query(
-            ctx, index, it, cand.marks, cand.actions, cfg.top_k, cand.shortfall
+        view = _zoomed(ctx, opt)
+        if view is None:
+            cand = opt.ask()
+        else:  # marks drawn at the working radius on the crop: smaller in the image as given
+            cand = opt.ask(view.box, ctx.radius * ctx.scale / view.scale)
+        record, ranked = await query(
+            ctx, index, it, cand.marks, cand.actions, cfg.top_k, cand.shortfall, view
         )
         step = opt.tell(ranked)
         record = replace(
@@ -336,7 +270,7 @@ async def _iterate(ctx: _Context, index: int, opt: PivotOptimizer) -> tuple[int,
             best=_as_tuple(opt.best),
             answer=_as_tuple(instance_answer(opt, cfg.answer)),
         )
-        _record(ctx, record, ctx.trace.iterations)
+        record_call(ctx, record, ctx.trace.iterations)
         if ctx.fatal is not None:
             raise ctx.fatal
         done += 1
@@ -350,79 +284,16 @@ async def _iterate(ctx: _Context, index: int, opt: PivotOptimizer) -> tuple[int,
     return done, stop
 
 
-async def _query(
-    ctx: _Context,
-    instance: int | None,
-    index: int,
-    marks: Sequence[Mark],
-    actions: np.ndarray,
-    k: int,
-    shortfall: int = 0,
-) -> tuple[CallRecord, list[int]]:
-    """Draw ``marks``, ask the VLM for its ``k`` best, parse; a failed call selects nothing."""
-    drawn = [m.scaled(ctx.scale) for m in marks]
-    annotated = render_marks(ctx.work, drawn, ctx.config.style)
-    enc = encode_image(annotated, format=ctx.config.image_format)
-    part = ImagePart(enc.data, enc.mime, enc.width, enc.height, ctx.scale, tuple(marks))
-    labels = [m.label for m in marks]
-    k = min(k, len(labels))  # fewer marks fit than were asked for
-    messages = build_messages(
-        ctx.template,
-        ctx.instruction,
-        part,
-        k=k,
-        labels=labels,
-        layout=ctx.config.layout,
-        system=ctx.config.system_prompt,
-        context=ctx.context,
-    )
-    prompt = "\n\n".join(m.text for m in messages)
-    response = error = finish_reason = None
-    cached = False
-    usage = Usage()
-    start = time.perf_counter()
-    try:
-        completion = await ctx.vlm.complete(messages, **dict(ctx.config.vlm_options))
-        response, usage = completion.text, completion.usage
-        finish_reason, cached = completion.finish_reason, completion.cached
-    except Exception as exc:  # recorded; the instance keeps its distribution and goes on
-        error = _one_line(exc)
-        if isinstance(exc, VLMError) and exc.fatal:
-            ctx.fatal = exc
-    latency = time.perf_counter() - start
-    ctx.budget.pay(usage)
-    parsed = parse_selection(response or "", labels)
-    ranked = to_best_first(parsed, ctx.template.ranking)[:k]
-    record = CallRecord(
-        instance=instance,
-        index=index,
-        image=enc.data,
-        marks=tuple(marks),
-        actions=np.asarray(actions, float),
-        prompt=prompt,
-        response=response,
-        error=error,
-        parsed=tuple(parsed),
-        selected=tuple(ranked),
-        kept=not ranked,
-        distribution=None,
-        latency_s=latency,
-        usage=usage,
-        request_sha256=request_fingerprint(messages),
-        shortfall=shortfall,
-        finish_reason=finish_reason,
-        cached=cached,
-    )
-    return record, ranked
+def _zoomed(ctx: RunContext, opt: PivotOptimizer) -> View | None:
+    """The crop this instance's next query shows (``config.zoom``), or None: the whole image
+    (zoom off, or no fitted distribution yet, or a crop as large as the image)."""
+    d = opt.distribution
+    if ctx.config.zoom is None or d is None:
+        return None
+    return zoom_view(d.mean, d.std, ctx.image.size, ctx.work.size, ctx.config.zoom)
 
 
-def _record(ctx: _Context, record: CallRecord, into: list[CallRecord]) -> None:
-    record = ctx.trace.add(record, into)
-    if ctx.on_call is not None:
-        ctx.on_call(record)
-
-
-async def _aggregate(ctx: _Context, instances: Sequence[InstanceResult]) -> np.ndarray:
+async def _aggregate(ctx: RunContext, instances: Sequence[InstanceResult]) -> np.ndarray:
     answers = [r.action for r in instances if r.action is not None]
     if not answers:
         errors = {r.error for r in ctx.trace.iterations if r.error}
@@ -439,23 +310,14 @@ async def _aggregate(ctx: _Context, instances: Sequence[InstanceResult]) -> np.n
     if ctx.config.aggregate == "vlm" and ctx.budget.take(for_aggregation=True) is None:
         labels = list(range(1, len(answers) + 1))
         marks = ctx.space.to_marks(stacked, labels, ctx.radius)
-        record, ranked = await _query(ctx, None, 0, marks, stacked, 1)
-        _record(ctx, replace(record, stage="aggregate"), ctx.trace.aggregation_calls)
+        record, ranked = await query(ctx, None, 0, marks, stacked, 1)
+        record_call(ctx, replace(record, stage="aggregate"), ctx.trace.aggregation_calls)
         if ctx.fatal is not None:
             raise ctx.fatal
         if ranked:
             return stacked[ranked[0] - 1]
     votes = [v for r in instances for v in r.votes]
     return combine(ctx.config.aggregate, stacked, votes, ctx.space)
-
-
-def _one_line(exc: BaseException) -> str:
-    """A run's error for the trace: our own messages as they are, anything else with its type;
-    Ctrl-C, a terminating signal or a cancelled task is ``interrupted``."""
-    if isinstance(exc, KeyboardInterrupt | asyncio.CancelledError):
-        return "interrupted"
-    text = one_line(exc)
-    return text if isinstance(exc, PivotError) else f"{type(exc).__name__}: {text}"
 
 
 def _as_tuple(action: np.ndarray | None) -> tuple[float, ...] | None:

@@ -34,7 +34,9 @@ class ImagePart:
 
     ``width``/``height`` are the encoded image's size; ``scale`` is encoded pixels per pixel
     of the image as given (1.0 unless it was downscaled). ``marks`` are in pixels of the image
-    as given.
+    as given. ``view``, when set, is the part of the image as given that this image shows
+    (x0, y0, x1, y1 in its pixels: a zoomed query's crop, upscaled by ``scale``), and
+    ``source_size`` the size of the image as given; providers ignore both, like the marks.
     """
 
     data: bytes
@@ -43,6 +45,8 @@ class ImagePart:
     height: int
     scale: float = 1.0
     marks: tuple[Mark, ...] = ()
+    view: tuple[float, float, float, float] | None = None
+    source_size: tuple[int, int] | None = None
 
     def base64(self) -> str:
         """The image as base64 text, as the HTTP APIs want it."""

@@ -9,8 +9,15 @@ instruction. It never sees the candidates' actions.
 The error model, all fractions of the image width unless noted:
 
 - ``bias``: a persistent offset per example (seeded by the judge), the model's systematic
-  misreading of where the target is; iterating cannot remove it, so it sets the error floor;
-- ``noise``: fresh perception noise on every call, which parallel calls average out;
+  misreading of where the target is; iterating cannot remove it, so it sets the error floor.
+  It is a fraction of the width of the image as given and lives in its pixels: zooming in
+  does not shrink it;
+- ``noise``: fresh perception noise on every call, which parallel calls average out. It is a
+  fraction of the width of the image *shown*, so it lives in displayed pixels: a zoomed query
+  (``ImagePart.view``: a crop upscaled to the working size) that shows a quarter of the
+  width is perceived with a quarter of the noise in pixels of the image as given. A zoomed
+  query whose crop does not contain the target (the judge's centre) cannot be answered from
+  what it shows: the simulator then ranks the marks at random;
 - ``depth_factor``: for a judge that reads depth (``cost_marks``, the embodied judges), each
   mark's distance from the camera is perceived with a relative error whose persistent and
   fresh parts are ``depth_factor`` × ``bias`` and × ``noise``: depth cues (circle size and
@@ -262,11 +269,15 @@ class SimVLM:
         labels = np.array([m.label for m in marks])
         centers = np.array([m.center for m in marks], float)
         radii = np.array([m.radius for m in marks], float)
-        width = image.width / image.scale
+        shown = image.width / image.scale  # the width shown, in pixels of the image as given
+        width = shown if image.source_size is None else float(image.source_size[0])
         if rng.random() < p.format_failure:
             return _failure(rng, labels, arrow)
-        seen = centers - self.bias_px(width) - rng.normal(0.0, p.noise * width, size=2)
-        order = np.argsort(self._cost(marks, seen, rng), kind="stable")
+        seen = centers - self.bias_px(width) - rng.normal(0.0, p.noise * shown, size=2)
+        if image.view is not None and not _inside(self.judge.center, image.view):
+            order = rng.permutation(len(marks))  # the target is not in the crop shown
+        else:
+            order = np.argsort(self._cost(marks, seen, rng), kind="stable")
         if rng.random() < p.disobey:
             k += int(rng.choice([-1, 1, 2]))
         k = int(np.clip(k, 1, len(marks)))
@@ -295,6 +306,10 @@ class SimVLM:
         error = self.depth_bias() + rng.normal(0.0, p.noise * p.depth_factor, size=len(marks))
         perceived = depth * np.maximum(1.0 + error, 0.05)
         return np.asarray(self.judge.cost_marks(marks, seen, perceived), float)
+
+
+def _inside(point: tuple[float, float], box: tuple[float, float, float, float]) -> bool:
+    return box[0] <= point[0] <= box[2] and box[1] <= point[1] <= box[3]
 
 
 def _rng(seed: int, *parts: bytes) -> np.random.Generator:

@@ -18,6 +18,7 @@ can be read off. Error is |answer − target centre| / W, mean over the scenes.
     python benchmarks/quality.py [--scenes 24] [--answer best] [--aggregate fit] [--preset X]
     python benchmarks/quality.py --no-table --calls 3×3,5×3   # only those rows of calls
     python benchmarks/quality.py --grid [--tasks 200] [--profile default] [--workers 2]
+    python benchmarks/quality.py --zoom [--scenes 48] [--half small]   # zoom off and on
 """
 
 from __future__ import annotations
@@ -80,7 +81,7 @@ OPTIMIZER_FIELDS = ("samples", "init_samples", "spread", "min_std", "shrink")
 # settings that shape the scene, not the run: its size and the target's half-size (a fraction
 # of the width; "small" scenes keep the target within 2 % of the image's area)
 SCENE_FIELDS = ("width", "height", "half")
-HALF = {"issue": (0.03, 0.06), "small": (0.01, 0.03)}
+HALF = {"issue": (0.03, 0.06), "small": (0.01, 0.03)}  # small: at most 0.55 % of the area
 
 
 def config(n: int, e: int, seed: int, settings: dict[str, Any]) -> PivotConfig:
@@ -199,6 +200,41 @@ def issue_tables(args: argparse.Namespace, settings: dict[str, Any]) -> None:
         print(f"{label:28s}{row}")
 
 
+ZOOMS = (None, 0.4, 0.25, 0.15)
+ZOOM_CELLS = ((3, 1), (3, 3), (5, 3))
+
+
+def zoom_table(args: argparse.Namespace, settings: dict[str, Any]) -> None:
+    """Zoom off and on (each smallest crop in ``ZOOMS``) on scenes with small targets (a
+    half-size of 0.01-0.03 W: at most 0.55 % of the image's area), paired by scene."""
+    start = time.perf_counter()
+    base = {**settings, "half": args.half}
+    cells = tuple((n, e, {**base, "zoom": z}) for n, e in ZOOM_CELLS for z in ZOOMS)
+    with ProcessPoolExecutor(args.workers) as pool:
+        got = measure(pool, PROFILES, cells, args.scenes)
+    print(
+        f"SIMULATED oracles and profile; {args.scenes} scenes {SW}x{SH}, targets '{args.half}' "
+        f"(half-size {HALF[args.half][0]}-{HALF[args.half][1]} W); "
+        f"{time.perf_counter() - start:.0f} s"
+    )
+    print("error / W ± s.e.m.; hit = answer inside the target's box; Δ = paired error − off")
+    for p in PROFILES:
+        print(f"{p}")
+        for c, (n, e) in enumerate(ZOOM_CELLS):
+            off = got[(p, c * len(ZOOMS))]
+            for z_i, z in enumerate(ZOOMS):
+                cur = got[(p, c * len(ZOOMS) + z_i)]
+                m, s = mean_sem(cur[:, 0])
+                d, ds = mean_sem(cur[:, 0] - off[:, 0])
+                delta = "" if z is None else f"  Δ {d:+.4f} ±{ds:.4f}"
+                zoom = "off" if z is None else f"{z}"
+                hit = 100 * np.mean(cur[:, 3])
+                print(
+                    f"  {n}×{e} zoom {zoom:5s} {m:.4f} ±{s:.4f}  hit {hit:5.1f} %"
+                    f"  ({cur[:, 1].mean():.1f} calls){delta}"
+                )
+
+
 def _label(n: int, e: int, extra: dict[str, Any]) -> str:
     return f"{n}×{e}" + "".join(f" {k}={v}" for k, v in extra.items())
 
@@ -284,6 +320,8 @@ def main() -> None:
     ap.add_argument("--scenes", type=int, default=24)
     ap.add_argument("--no-calls", action="store_true", help="skip error against calls")
     ap.add_argument("--no-table", action="store_true", help="skip the issue's table")
+    ap.add_argument("--zoom", action="store_true", help="zoom off and on, small targets")
+    ap.add_argument("--half", default="small", help="--zoom's targets: small | issue")
     ap.add_argument(
         "--calls",
         default="",
@@ -303,6 +341,8 @@ def main() -> None:
     args = ap.parse_args()
     if args.grid:
         grid(args, settings_from(args))
+    elif args.zoom:
+        zoom_table(args, settings_from(args))
     else:
         issue_tables(args, settings_from(args))
 

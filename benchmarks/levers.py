@@ -44,6 +44,7 @@ def main() -> None:
     ap.add_argument("--rows", default="paper,init,answer,aggregate,spread")
     ap.add_argument("--base", default="", help="settings under every row, e.g. init_samples=25")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--paired", action="store_true", help="each row's difference from row 1")
     args = ap.parse_args()
     base: dict[str, Any] = {"preset": "paper"}
     for item in filter(None, args.base.split(",")):
@@ -56,17 +57,24 @@ def main() -> None:
         "error / W ± s.e.m. (calls); cells 1×1 | 3×1 | 3×3"
     )
     print(f"{'row':22s}" + "".join(f"{p:>66s}" for p in PROFILES))
+    first: dict[tuple[str, int], np.ndarray] = {}
     with ProcessPoolExecutor(args.workers) as pool:
         for label, extra in rows:
             cells = tuple((n, e, {**base, **extra}) for n, e in CELLS)
             got = measure(pool, PROFILES, cells, args.scenes)
-            line = f"{label:22s}"
+            first = first or got
+            line, paired = f"{label:22s}", f"{'  Δ paired, − row 1':22s}"
             for p in PROFILES:
                 for i in range(len(CELLS)):
                     m, s = mean_sem(got[(p, i)][:, 0])
                     line += f" {m:.4f}±{s:.4f}({np.mean(got[(p, i)][:, 1]):.0f})"
+                    d, ds = mean_sem(got[(p, i)][:, 0] - first[(p, i)][:, 0])
+                    paired += f" {d:+.4f}±{ds:.4f}   "
                 line += " |"
+                paired += " |"
             print(line, flush=True)
+            if got is not first and args.paired:
+                print(paired, flush=True)
     print(f"{time.perf_counter() - start:.0f} s")
 
 

@@ -14,7 +14,7 @@ The same trace (and the same Pillow) gives the same bytes.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +38,7 @@ from pivot_vlm.trace.formatting import (
     vec,
     vec_text,
 )
-from pivot_vlm.trace.records import load_trace
+from pivot_vlm.trace.records import CALL_LISTS, scan_trace
 from pivot_vlm.trace.thumbnails import context_gallery, image_link, linked_thumbnail
 
 __all__ = ["render_report", "write_report"]
@@ -93,17 +93,22 @@ EMBED_LIMIT = 48  # calls; a longer run's report embeds only the last iteration 
 
 
 def write_report(folder: str | Path) -> Path:
-    """Read ``folder/trace.json`` and write ``folder/report.html``; returns the report's path."""
+    """Read ``folder/trace.json`` and write ``folder/report.html``; returns the report's path.
+    The trace is read one call at a time and the page written as it is made, so neither is
+    held whole (a long run's calls are brief cards; see :func:`render_report`)."""
     out = Path(folder)
-    trace = load_trace(out / "trace.json")
-    text = render_report(trace, out)
     path = out / "report.html"
     tmp = path.with_suffix(".html.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        tmp.replace(path)
-    except OSError as exc:
-        raise PivotError(f"cannot write the report to {path}: {exc.strerror or exc}") from None
+    with scan_trace(out / "trace.json") as scan:
+        try:
+            with tmp.open("w", encoding="utf-8") as f:
+                for i, part in enumerate(_page(scan.fields, scan.counts, scan.calls, out)):
+                    if i:
+                        f.write("\n")
+                    f.write(part)
+            tmp.replace(path)
+        except OSError as exc:
+            raise PivotError(f"cannot write the report to {path}: {exc.strerror or exc}") from None
     return path
 
 
@@ -114,14 +119,29 @@ def render_report(trace: Mapping[str, Any], folder: Path, *, embed_limit: int = 
     iteration, the direct guess, the aggregation and the answer; its other calls are compact
     cards linking to their images, so the page stays a usable size for any allowed run.
     """
-    folder = Path(folder)
-    calls = sum(
-        len(as_records(trace.get(k))) for k in ("init_calls", "iterations", "aggregation_calls")
-    )
-    compact = calls > embed_limit
+    counts = {k: len(as_records(trace.get(k))) for k in CALL_LISTS}
+
+    def calls() -> Iterator[tuple[str, Mapping[str, Any]]]:
+        for k in CALL_LISTS:
+            for r in as_records(trace.get(k)):
+                yield k, r
+
+    return "\n".join(_page(trace, counts, calls, Path(folder), embed_limit))
+
+
+def _page(
+    trace: Mapping[str, Any],
+    counts: Mapping[str, int],
+    calls: Callable[[], Iterable[tuple[str, Mapping[str, Any]]]],
+    folder: Path,
+    embed_limit: int = EMBED_LIMIT,
+) -> Iterator[str]:
+    """The page's parts, to be joined by newlines: ``trace`` gives the top-level fields,
+    ``counts`` the calls per list, and ``calls()`` the calls themselves, read once."""
+    compact = sum(counts.get(k, 0) for k in CALL_LISTS) > embed_limit
     vlm = as_map(trace.get("vlm"))
     title = f"PIVOT — {as_text(trace.get('instruction'))}"
-    parts = [
+    yield from (
         "<!DOCTYPE html>",
         '<html lang="en"><head><meta charset="utf-8">',
         '<meta http-equiv="Content-Security-Policy" content="default-src \'none\'; '
@@ -130,14 +150,21 @@ def render_report(trace: Mapping[str, Any], folder: Path, *, embed_limit: int = 
         f"<title>{esc(title)}</title>",
         f"<style>{_CSS}</style></head><body>",
         _header(trace, vlm),
-    ]
+    )
     if trace.get("error"):
-        parts.append(_failure(trace, folder))
-    parts.append(_summary(trace))
+        yield _failure(trace, folder, sum(counts.get(k, 0) for k in CALL_LISTS))
+    yield _summary(trace)
     if trace.get("answer") is not None:
-        parts.append(_answer(trace, folder))
-    parts.append(context_gallery(trace, folder))
-    init = as_records(trace.get("init_calls"))
+        yield _answer(trace, folder)
+    yield context_gallery(trace, folder)
+    init: list[str] = []
+    aggregation: list[str] = []
+    groups = _Groups(compact, folder)
+    for part, r in calls():  # the one pass over the calls; only what the page shows is kept
+        if part == "iterations":
+            groups.add(r)
+        else:
+            (init if part == "init_calls" else aggregation).append(_cell(r, folder))
     if init:
         start = as_map(trace.get("init")).get("pixel")
         where = (
@@ -145,26 +172,77 @@ def render_report(trace: Mapping[str, Any], folder: Path, *, embed_limit: int = 
             if start is None
             else ("the instances started around pixel " + esc(vec_text(start)))
         )
-        parts.append("<h2>Direct guess</h2>")
-        parts.append(
+        yield "<h2>Direct guess</h2>"
+        yield (
             '<p class="muted small">The plain image and a direct-pointing question, asked once '
             f"before the iterations; {where}.</p>"
         )
-        parts.append(_row(init, folder))
-    parts.append(_instances(trace, folder, compact))
-    aggregation = as_records(trace.get("aggregation_calls"))
+        yield _cells_row(init)
+    yield from _instances(trace, groups)
     if aggregation:
-        parts.append("<h2>Aggregation</h2>")
-        parts.append(
+        yield "<h2>Aggregation</h2>"
+        yield (
             '<p class="muted small">The instances\' answers, drawn as marks, shown to the VLM '
             "to pick the best.</p>"
         )
-        parts.append(_row(aggregation, folder))
-    parts.append(
-        f'<footer class="muted small">{esc(trace.get("schema"))} · pivot-vlm report</footer>'
-    )
-    parts.append("</body></html>\n")
-    return "\n".join(parts)
+        yield _cells_row(aggregation)
+    yield f'<footer class="muted small">{esc(trace.get("schema"))} · pivot-vlm report</footer>'
+    yield "</body></html>\n"
+
+
+class _Groups:
+    """The iterations by instance, as they are read. In full, each instance's records; in
+    compact mode only its last iteration's record (by index; the last read among equals)
+    and the others' brief cards with their indexes, so a long run keeps a few hundred bytes
+    per call (the cards it will write)."""
+
+    def __init__(self, compact: bool, folder: Path) -> None:
+        self.compact = compact
+        self.folder = folder
+        self.records: dict[Any, list[Mapping[str, Any]]] = {}
+        self.last: dict[Any, Mapping[str, Any]] = {}
+        # per instance: the brief cards' indexes and cards; a card read later than another
+        # with the same index comes after it, so a stable sort by index orders them as before
+        self.briefs: dict[Any, tuple[list[Any], list[str]]] = {}
+
+    def add(self, r: Mapping[str, Any]) -> None:
+        key = group_key(r.get("instance"))
+        recs = self.records.setdefault(key, [])
+        if not self.compact:
+            recs.append(r)
+            return
+        indexes, cards = self.briefs.setdefault(key, ([], []))
+        last = self.last.get(key)
+        if last is not None and _order(r) < _order(last):
+            indexes.append(r.get("index"))
+            cards.append(_brief_cell(r))
+            return
+        if last is not None:  # a stable sort by index puts it before this one
+            indexes.append(last.get("index"))
+            cards.append(_brief_cell(last))
+        self.last[key] = r
+
+    def ensure(self, key: Any) -> None:
+        self.records.setdefault(key, [])
+
+    def row(self, key: Any) -> str | None:
+        """The instance's row; None when it has no calls."""
+        if self.compact:
+            last = self.last.get(key)
+            if last is None:
+                return None
+            indexes, cards = self.briefs.get(key, ([], []))
+            ranked = sorted(range(len(cards)), key=lambda i: sort_order(group_key(indexes[i])))
+            brief = "".join(cards[i] for i in ranked)
+            return f'<div class="row">{brief}{_cell(last, self.folder)}</div>'
+        recs = self.records[key]
+        if not recs:
+            return None
+        return _row(sorted(recs, key=_order), self.folder)
+
+
+def _order(r: Mapping[str, Any]) -> tuple[int, float, str]:
+    return sort_order(group_key(r.get("index")))
 
 
 # -- sections ---------------------------------------------------------------------------------
@@ -188,10 +266,7 @@ def _header(trace: Mapping[str, Any], vlm: Mapping[str, Any]) -> str:
     return "\n".join(out)
 
 
-def _failure(trace: Mapping[str, Any], folder: Path) -> str:
-    n = sum(
-        len(as_records(trace.get(k))) for k in ("init_calls", "iterations", "aggregation_calls")
-    )
+def _failure(trace: Mapping[str, Any], folder: Path, n: int) -> str:
     out = [
         '<section class="failed" role="alert"><h2 style="margin-top:0">Run failed</h2>',
         f"<pre>{esc(trace.get('error'))}</pre>",
@@ -293,26 +368,23 @@ def _verdict(truth: Any, result: Mapping[str, Any]) -> str:
     )
 
 
-def _instances(trace: Mapping[str, Any], folder: Path, compact: bool) -> str:
-    groups: dict[Any, list[Mapping[str, Any]]] = {}
-    for r in as_records(trace.get("iterations")):
-        groups.setdefault(group_key(r.get("instance")), []).append(r)
+def _instances(trace: Mapping[str, Any], groups: _Groups) -> Iterator[str]:
+    """The iterations section's parts, an instance's row at a time."""
     stops: dict[Any, Mapping[str, Any]] = {}
     for inst in as_list(as_map(trace.get("answer")).get("instances")):
         if isinstance(inst, Mapping):
             stops[group_key(inst.get("instance"))] = inst
-            groups.setdefault(group_key(inst.get("instance")), [])
-    out = ["<h2>Iterations</h2>"]
-    if not groups:
-        out.append('<p class="muted">No VLM call was recorded.</p>')
-    elif compact:
-        out.append(
+            groups.ensure(group_key(inst.get("instance")))
+    yield "<h2>Iterations</h2>"
+    if not groups.records:
+        yield '<p class="muted">No VLM call was recorded.</p>'
+    elif groups.compact:
+        yield (
             '<p class="muted small">A long run: only each instance\'s last iteration is shown in '
             "full; the others link to their images (the prompts and replies are in "
             "trace.json).</p>"
         )
-    for key in sorted(groups, key=sort_order):
-        recs = sorted(groups[key], key=lambda r: sort_order(group_key(r.get("index"))))
+    for key in sorted(groups.records, key=sort_order):
         head = f"Instance {esc(key)}"
         info = stops.get(key)
         if info is not None:
@@ -321,19 +393,17 @@ def _instances(trace: Mapping[str, Any], folder: Path, compact: bool) -> str:
                 f' <span class="muted small">answer {"none" if act is None else vec(act)}'
                 f" · stop: {esc(info.get('stop'))}</span>"
             )
-        out.append(f"<h3>{head}</h3>")
-        if not recs:
-            out.append('<p class="muted small">no calls</p>')
-        elif compact:
-            brief = "".join(_brief_cell(r) for r in recs[:-1])
-            out.append(f'<div class="row">{brief}{_cell(recs[-1], folder)}</div>')
-        else:
-            out.append(_row(recs, folder))
-    return "\n".join(out)
+        yield f"<h3>{head}</h3>"
+        row = groups.row(key)
+        yield '<p class="muted small">no calls</p>' if row is None else row
 
 
 def _row(records: Iterable[Mapping[str, Any]], folder: Path) -> str:
-    return '<div class="row">' + "".join(_cell(r, folder) for r in records) + "</div>"
+    return _cells_row(_cell(r, folder) for r in records)
+
+
+def _cells_row(cells: Iterable[str]) -> str:
+    return '<div class="row">' + "".join(cells) + "</div>"
 
 
 def _cell(r: Mapping[str, Any], folder: Path) -> str:

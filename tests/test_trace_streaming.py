@@ -9,7 +9,9 @@ import io
 import json
 import pickle
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -201,3 +203,30 @@ def test_old_traces_give_their_descriptors_back_and_keep_their_calls(
     for r in results:  # the closed ones were read into memory first
         assert sorted(c.index for c in r.trace.iterations) == [0, 0, 1, 1]
         assert r.trace.usage == sum((c.usage for c in r.trace.records), start=Usage())
+
+
+def test_a_trace_written_elsewhere_takes_its_calls_and_images_along(
+    photo: Path, tmp_path: Path
+) -> None:
+    result = _run(photo, tmp_path / "a")
+    path = result.trace.write(tmp_path / "b")
+    data = load_trace(path)
+    assert data["calls"] == 11 and data == load_trace(tmp_path / "a")
+    for part in CALL_LISTS:
+        assert all((tmp_path / "b" / c["image"]).is_file() for c in data[part])
+
+
+def test_a_report_that_cannot_be_finished_leaves_the_old_one(
+    photo: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    result = _run(photo, tmp_path)
+    before = result.report_path.read_bytes()
+
+    def broken(self: records.TraceScan) -> Iterator[tuple[str, dict[str, Any]]]:
+        raise PivotError("cannot read trace: changed under us")
+        yield
+
+    monkeypatch.setattr(records.TraceScan, "calls", broken)
+    with pytest.raises(PivotError, match="changed under us"):
+        write_report(tmp_path)
+    assert result.report_path.read_bytes() == before and not list(tmp_path.glob("*.tmp"))

@@ -286,13 +286,13 @@ class CallList(_Calls):
                 data = pickle.dumps(record, protocol=pickle.HIGHEST_PROTOCOL)
             except (pickle.PicklingError, TypeError, AttributeError):
                 pass  # held in memory instead
-        if self._json_on:
-            self._put_json(record)
         if data is None:
             self._held[len(self)] = record
             self._where.extend((-1, 0))
         else:
             self._where.extend((self._spool.put(data), len(data)))
+        if self._json_on:
+            self._put_json(record)
         if record.image:
             self.images_on_disk = False
 

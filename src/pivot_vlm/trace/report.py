@@ -108,7 +108,11 @@ def write_report(folder: str | Path) -> Path:
                     f.write(part)
             tmp.replace(path)
         except OSError as exc:
+            tmp.unlink(missing_ok=True)
             raise PivotError(f"cannot write the report to {path}: {exc.strerror or exc}") from None
+        except BaseException:  # the trace could not be read after all: no half page is left
+            tmp.unlink(missing_ok=True)
+            raise
     return path
 
 

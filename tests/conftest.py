@@ -3,6 +3,9 @@ session (tests/fakes/servers.py), scripted afresh by each test that asks for it.
 
 from __future__ import annotations
 
+import gc
+import os
+import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -11,6 +14,12 @@ import pytest
 from PIL import Image
 
 from fakes.servers import FakeServer, serve
+
+# The suite starts many Python processes (the CLI, servers, workers): where the environment
+# says PYTHONDONTWRITEBYTECODE, each would compile the package afresh. Let them share
+# __pycache__ (git ignores it), as an ordinary checkout does.
+sys.dont_write_bytecode = False
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
 
 
 @pytest.fixture
@@ -45,3 +54,9 @@ def server(_http_server: FakeServer) -> Iterator[Callable[..., FakeServer]]:
 
     yield script
     _http_server.script = []
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """What collection imported lives to the end: keep it out of every later garbage
+    collection (each full one otherwise walks torch's, gradio's and ray's objects)."""
+    gc.freeze()

@@ -13,22 +13,25 @@ import io
 import json
 import os
 import time
+from importlib.util import find_spec
 
 import pytest
+from PIL import Image
+
+import pivot_vlm
+from pivot_vlm import ConfigError, ImagePart, Message, NoAnswerError, PivotConfig, TextPart
+from pivot_vlm.engine.optimizer import OptimizerConfig
+from pivot_vlm.parsing.selection import parse_selection
+from pivot_vlm.vlm.hf_local import HFVLM
 
 os.environ["HF_HUB_OFFLINE"] = "1"
 os.environ["TRANSFORMERS_OFFLINE"] = "1"
-torch = pytest.importorskip("torch")
-transformers = pytest.importorskip("transformers")
-tokenizers = pytest.importorskip("tokenizers")
-
-from PIL import Image  # noqa: E402
-
-import pivot_vlm  # noqa: E402
-from pivot_vlm import ConfigError, ImagePart, Message, NoAnswerError, PivotConfig, TextPart  # noqa: E402
-from pivot_vlm.engine.optimizer import OptimizerConfig  # noqa: E402
-from pivot_vlm.parsing.selection import parse_selection  # noqa: E402
-from pivot_vlm.vlm.hf_local import HFVLM  # noqa: E402
+# torch and transformers are imported by the tests that run, not at collection: every test
+# worker collects this file, and importing them takes seconds
+pytestmark = pytest.mark.skipif(
+    any(find_spec(m) is None for m in ("torch", "transformers", "tokenizers")),
+    reason="needs torch, transformers and tokenizers (the [hf] extra)",
+)
 
 WORDS = [str(i) for i in range(1, 21)] + (
     "the a cup point at label labels , . : [ ] answer mark system user assistant best"
@@ -41,6 +44,7 @@ TEMPLATE_PARTS = (
 
 
 def _tokenizer(special: list[str], **tokens: str):
+    import transformers
     from tokenizers import Tokenizer, models, pre_tokenizers
 
     vocab = {t: i for i, t in enumerate(["<unk>", *special, *WORDS])}
@@ -55,6 +59,8 @@ def _tokenizer(special: list[str], **tokens: str):
 
 
 def _idefics3(folder):
+    import torch
+    import transformers
     from transformers.models.idefics3.image_processing_pil_idefics3 import (
         Idefics3ImageProcessorPil,
     )
@@ -111,6 +117,8 @@ def _idefics3(folder):
 
 
 def _qwen2_vl_processor(tok, template):
+    import transformers
+
     """A Qwen2VLProcessor without a video processor.
 
     transformers 5 makes the video processor a required part, and every video processor
@@ -136,6 +144,9 @@ def _qwen2_vl_processor(tok, template):
 
 
 def _qwen2_vl(folder):
+    import torch
+    import transformers
+
     special = [
         "<|endoftext|>",
         "<|im_start|>",
@@ -293,6 +304,8 @@ def test_full_run_records_the_responses(vlm, photo):
 
 
 def test_loaded_once_for_parallel_instances(idefics3_dir, monkeypatch):
+    import transformers
+
     loads = []
     auto = transformers.AutoModelForImageTextToText
     original = auto.from_pretrained.__func__

@@ -4,6 +4,7 @@ import cycle exists anywhere, function-level imports included."""
 from __future__ import annotations
 
 import ast
+from functools import cache
 from pathlib import Path
 
 import pytest
@@ -67,7 +68,11 @@ def _imports(name: str, path: Path) -> set[str]:
     return {m for m in out if m in MODULES and m != name and m not in ancestors}
 
 
-GRAPH = {name: _imports(name, path) for name, path in MODULES.items()}
+@cache
+def _graph() -> dict[str, set[str]]:
+    """Each module → the package's modules importing it runs (parsed when first asked, not
+    at collection: each test worker collects this file)."""
+    return {name: _imports(name, path) for name, path in MODULES.items()}
 
 
 def _package(module: str) -> str:
@@ -85,7 +90,7 @@ def test_imports_go_down_the_layers(module: str) -> None:
         return
     here = LAYER[_package(module)]
     wrong = []
-    for target in sorted(GRAPH[module]):
+    for target in sorted(_graph()[module]):
         if target == "pivot_vlm":
             wrong.append(f"{target} (the public API is imported by users, not by the package)")
         elif _package(target) != _package(module) and LAYER[_package(target)] <= here:
@@ -99,12 +104,13 @@ def test_no_import_cycles() -> None:
     stack: list[str] = []
     on_stack: set[str] = set()
     cycles = []
+    graph = _graph()
 
     def visit(v: str) -> None:  # Tarjan's strongly connected components
         index[v] = low[v] = len(index)
         stack.append(v)
         on_stack.add(v)
-        for w in GRAPH[v]:
+        for w in graph[v]:
             if w not in index:
                 visit(w)
                 low[v] = min(low[v], low[w])
@@ -121,7 +127,7 @@ def test_no_import_cycles() -> None:
             if len(component) > 1:
                 cycles.append(sorted(component))
 
-    for v in sorted(GRAPH):
+    for v in sorted(graph):
         if v not in index:
             visit(v)
     assert not cycles, f"import cycles: {cycles}"

@@ -104,7 +104,10 @@ def test_rejected_key_fails_fast_with_one_line(photo: Path, tmp_path: Path) -> N
             "2",
             env={"OPENAI_API_KEY": KEY},
         )
-        assert len(server.requests) == 2  # one per instance: a 401 is not retried
+        # at most one request per instance, none sent twice: a 401 is not retried (the
+        # second instance's request may not have left when the first 401 stops the run)
+        bodies = [json.dumps(r.body, sort_keys=True) for r in server.requests]
+        assert 1 <= len(bodies) <= 2 and len(set(bodies)) == len(bodies)
     line = one_line_error(p, after_progress=True)  # the run stops at the first 401
     assert "HTTP 401" in line and "Incorrect API key" in line and KEY not in p.stderr
     for path in files_under(tmp_path / "o"):

@@ -415,25 +415,38 @@ class Trace:
 
     def add(self, record: CallRecord, into: list[CallRecord]) -> CallRecord:
         """Append ``record`` to ``into`` (one of the call lists); with an open folder its image
-        goes to disk now. Returns the record as kept."""
-        if self.folder is not None and record.image:
-            name = record.image_name
-            try:
-                (self.folder / name).write_bytes(record.image)
-            except OSError as exc:
-                raise _write_error(self.folder, exc) from None
-            record = replace(record, image=b"", image_file=name)
-        into.append(record)
-        stage = next((k for k, p in enumerate(self._parts) if p is into), None)
-        if stage is not None:
-            if stage < self._usage_stage:
-                self._usage_stage = 3  # out of order: the sum is no longer the records' own
-            self._usage_stage = max(self._usage_stage, stage)
-            self._usage = self._usage + record.usage
-            self._usage_calls += 1
-        if self.live and self.folder is not None:
-            self.write_json(self.folder, compact=True)
-        return record
+        goes to disk now. Returns the record as kept. Safe to call from several threads."""
+        with self._guard():
+            if self.folder is not None and record.image:
+                name = record.image_name
+                try:
+                    (self.folder / name).write_bytes(record.image)
+                except OSError as exc:
+                    raise _write_error(self.folder, exc) from None
+                record = replace(record, image=b"", image_file=name)
+            into.append(record)
+            stage = next((k for k, p in enumerate(self._parts) if p is into), None)
+            if stage is not None:
+                if stage < self._usage_stage:
+                    self._usage_stage = 3  # out of order: the sum is not the records' own
+                self._usage_stage = max(self._usage_stage, stage)
+                self._usage = self._usage + record.usage
+                self._usage_calls += 1
+            if self.live and self.folder is not None:
+                self.write_json(self.folder, compact=True)
+            return record
+
+    def _guard(self) -> threading.RLock:
+        """The lock of this trace's writes (made when first needed; not copied or pickled)."""
+        lock = self.__dict__.get("_rlock")
+        if lock is None:
+            lock = self.__dict__.setdefault("_rlock", threading.RLock())
+        return lock  # type: ignore[no-any-return]
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state.pop("_rlock", None)
+        return state
 
     @property
     def _parts(self) -> tuple[list[CallRecord], list[CallRecord], list[CallRecord]]:
@@ -531,12 +544,13 @@ class Trace:
         ``json.dumps(self.to_dict())`` would give, with ``indent=1`` unless compact)."""
         path = folder / "trace.json"
         tmp = path.with_suffix(".json.tmp")
-        try:
-            with tmp.open("wb") as out:
-                _dump_trace(self._head(), out, compact=compact)
-            tmp.replace(path)
-        except OSError as exc:
-            raise _write_error(folder, exc) from None
+        with self._guard():
+            try:
+                with tmp.open("wb") as out:
+                    _dump_trace(self._head(), out, compact=compact)
+                tmp.replace(path)
+            except OSError as exc:
+                raise _write_error(folder, exc) from None
         return path
 
 

@@ -150,7 +150,7 @@ async def part_a_runs(
         async def in_process(folder: Path | None) -> float:
             result = await arun(
                 image, "the red cup", vlm, same.space, same.config, out_dir=folder,
-                ground_truth=truth, live_trace=folder is not None,
+                ground_truth=truth, live_trace=folder is not None, report=False,
             )  # fmt: skip
             return result.wall_s
 
@@ -256,7 +256,7 @@ async def library_load(
             t0 = time.perf_counter()
             await arun(
                 image, "the red cup", vlm, same.space, same.config, out_dir=folder / f"c{c}-{i}",
-                ground_truth={"point": list(TARGET)}, live_trace=True,
+                ground_truth={"point": list(TARGET)}, live_trace=True, report=False,
             )  # fmt: skip
             t1 = time.perf_counter()
             done.append((t1 - start, t1 - t0))

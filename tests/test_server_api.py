@@ -153,12 +153,13 @@ def test_trace_report_and_images(http: httpx.Client, served: Served) -> None:
     trace = http.get(run["trace"]).json()
     assert trace["schema"] == "pivot-vlm/trace/v1" and trace["calls"] == 4
     assert trace["answer"]["pixel"] == run["answer"]["pixel"]
+    folder = served.settings.data / "runs" / run["id"]
+    assert not (folder / "report.html").exists()  # rendered when first asked for
     report = http.get(run["report"])
     assert report.status_code == 200 and report.text.startswith("<!DOCTYPE html>")
     assert report.headers["content-type"].startswith("text/html")
     for name in ("input.png", "answer.png"):
         assert http.get(f"/v1/runs/{run['id']}/images/{name}").content[:4] == b"\x89PNG"
-    folder = served.settings.data / "runs" / run["id"]
     assert {"trace.json", "report.html", "status.json", "events.jsonl", "request.json"} <= {
         p.name for p in folder.iterdir()
     }

@@ -179,7 +179,7 @@ def create_app(settings: ServeSettings, mount_demo: DemoMounter | None = None) -
             raise APIError(
                 400, "bad_vlm", f"this server cannot use that vlm: {why}", "vlm"
             ) from None
-        run = manager.submit(ready)
+        run = manager.submit(ready, report=False)  # rendered when first asked for
         if not wait:
             body = {"id": run.id, "status": run.status, "url": f"/v1/runs/{run.id}"}
             return JSONResponse(body, 202, {"Location": f"/v1/runs/{run.id}"})

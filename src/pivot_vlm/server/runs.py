@@ -68,6 +68,7 @@ class Run:
     task: asyncio.Task[None] | None = None
     changed: asyncio.Event | None = None
     spent: Usage = field(default_factory=Usage)
+    report: bool = True  # False: report.html is written when first asked for, not at the end
 
     @property
     def finished(self) -> bool:
@@ -234,8 +235,10 @@ class RunManager:
         await self.pool.aclose()
 
     # -- requests ---------------------------------------------------------------------------
-    def submit(self, plan: RunPlan) -> Run:
-        """Queue ``plan`` as a new run; 429 when the queue is full, 503 when shutting down."""
+    def submit(self, plan: RunPlan, *, report: bool = True) -> Run:
+        """Queue ``plan`` as a new run; 429 when the queue is full, 503 when shutting down.
+        ``report=False``: its folder gets ``report.html`` when the report is first asked for
+        (``GET /v1/runs/{id}/report``), not when it ends."""
         if self.state != "ready" or self._slots is None:
             raise APIError(503, "shutting_down", "the server is shutting down; try another")
         waiting = len(self._live) - self.max_runs  # runs that could not start at once
@@ -245,7 +248,7 @@ class RunManager:
                 None, {"Retry-After": "1"},
             )  # fmt: skip
         run_id = new_run_id()
-        run = Run(run_id, self.root / run_id, time.time(), plan=plan, vlm=plan.vlm)
+        run = Run(run_id, self.root / run_id, time.time(), plan=plan, vlm=plan.vlm, report=report)
         run.instruction = plan.instruction
         run.planned_calls = planned_calls(plan)
         try:
@@ -355,6 +358,7 @@ class RunManager:
         result = await arun(
             plan.image, plan.instruction, vlm, plan.space, plan.config,
             out_dir=run.folder, on_call=on_call, ground_truth=plan.truth, live_trace=True,
+            report=run.report,
         )  # fmt: skip
         pixel = (float(result.pixel[0]), float(result.pixel[1]))
         run.answer = {"action": [float(v) for v in result.action], "pixel": list(pixel)}

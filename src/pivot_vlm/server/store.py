@@ -1,11 +1,13 @@
 """A server run's folder on disk (``DATA/runs/ID``), written as the run goes and read back.
 
 Beside the CLI's files (``trace.json`` rewritten after every call, ``images/``,
-``report.html``) a server run keeps ``request.json`` (what was asked, without the image),
-``status.json`` (what ``GET /v1/runs/{id}`` answers, written when the run is accepted and
-replaced atomically when it ends; the trace shows its progress in between) and
-``events.jsonl`` (one line per finished call, then the final event). Every write here replaces
-a file whole or appends one line, so a crash leaves each file as it was or as it became.
+``report.html``, which a finished run's folder gets when the report is first asked for: most
+are never looked at, and rendering one costs more than the rest of the folder) a server run
+keeps ``request.json`` (what was asked, without the image), ``status.json`` (what
+``GET /v1/runs/{id}`` answers, written when the run is accepted and replaced atomically when it
+ends; the trace shows its progress in between) and ``events.jsonl`` (one line per finished
+call, then the final event). Every write here replaces a file whole or appends one line, so a
+crash leaves each file as it was or as it became.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import contextlib
 import json
 import os
 import re
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -171,17 +174,23 @@ def mark_trace(folder: Path, error: str) -> None:
         write_report(folder)
 
 
+_report_lock = threading.Lock()  # two requests for a missing report write it once
+
+
 def ensure_report(folder: Path) -> Path | None:
     """``report.html`` of the run in ``folder``, written from its trace if missing."""
     path = folder / "report.html"
     if path.is_file():
         return path
-    if not (folder / "trace.json").is_file():
-        return None
-    try:
-        return write_report(folder)
-    except PivotError:
-        return None
+    with _report_lock:
+        if path.is_file():
+            return path
+        if not (folder / "trace.json").is_file():
+            return None
+        try:
+            return write_report(folder)
+        except PivotError:
+            return None
 
 
 def live_report(folder: Path) -> str | None:

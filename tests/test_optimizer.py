@@ -162,3 +162,64 @@ def test_init_samples_area_scales_with_image_and_radius() -> None:
     assert len(opt.ask().labels) == 76
     with pytest.raises(ConfigError, match="init_samples must be an integer or 'area'"):
         OptimizerConfig(init_samples="lots")  # type: ignore[arg-type]
+
+
+def _one_by_one(opt: PivotOptimizer, n: int, radius: float) -> tuple[np.ndarray, list]:
+    """The spacing rule tested draw by draw (what ``_sample_spaced`` did before its distances
+    were computed a round at a time): the reference its samples must match exactly."""
+    w, h = opt.image_size
+    kept_a: list[np.ndarray] = []
+    kept_m: list = []
+    centers, radii, widen = np.empty((0, 2)), np.empty(0), 1.0
+    for _ in range(opt.config.max_tries):
+        draws = opt._draw(4 * n, widen)
+        marks = opt.space.to_marks(draws, range(len(draws)), radius)
+        for action, mark in zip(draws, marks, strict=True):
+            (x, y), r = mark.center, mark.radius
+            if not (r <= x <= w - r and r <= y <= h - r):
+                continue
+            if len(centers):
+                d = np.hypot(centers[:, 0] - x, centers[:, 1] - y)
+                if np.any(d < radii + r + opt.config.gap * np.maximum(radii, r)):
+                    continue
+            kept_a.append(action)
+            kept_m.append(mark)
+            centers, radii = np.vstack([centers, (x, y)]), np.append(radii, r)
+            if len(kept_m) == n:
+                return np.stack(kept_a), kept_m
+        widen *= opt.config.widen
+        if not kept_m and widen > opt.config.widen ** (opt.config.max_tries // 2):
+            widen = np.inf
+    return np.stack(kept_a), kept_m
+
+
+@pytest.mark.parametrize(
+    ("size", "samples", "fitted"),
+    [
+        ((640, 480), 10, False),
+        ((160, 120), 25, False),
+        ((160, 120), 10, True),
+        ((300, 40), 12, True),
+    ],
+)
+def test_spaced_samples_are_exactly_the_one_by_one_rule(
+    size: tuple[int, int], samples: int, fitted: bool
+) -> None:
+    """Same seed, same candidates and the same random state after: runs stay reproducible."""
+    from pivot_vlm.engine.distributions import Gaussian
+
+    for seed in range(25):
+        got = []
+        for way in ("matrix", "reference"):
+            opt = make(*size, seed=seed, samples=samples)
+            if fitted:  # a narrow fit: crowded rounds, widening
+                opt.distribution = Gaussian(
+                    np.array([size[0] * 0.4, size[1] * 0.5]), np.diag([9.0, 9.0]), "isotropic"
+                )
+            box = (0.0, 0.0, float(size[0]), float(size[1]))
+            if way == "matrix":
+                actions, marks = opt._sample_spaced(samples, box, 10.0)
+            else:
+                actions, marks = _one_by_one(opt, samples, 10.0)
+            got.append((actions.tobytes(), [m.center for m in marks], opt.rng.random()))
+        assert got[0] == got[1], seed

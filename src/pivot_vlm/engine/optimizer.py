@@ -236,8 +236,14 @@ class PivotOptimizer:
     def _sample_spaced(
         self, n: int, box: tuple[float, float, float, float], radius: float
     ) -> tuple[np.ndarray, list[Mark]]:
-        """Draw until ``n`` marks fit in ``box`` without overlapping, widening as needed."""
+        """Draw until ``n`` marks fit in ``box`` without overlapping, widening as needed.
+
+        Each round's draws are taken in order: a draw is kept when its mark lies inside
+        ``box`` and clears every mark kept so far (by ``gap`` radii of the larger of the two).
+        The distances of one round are computed at once, as a matrix, and the greedy pass over
+        it keeps exactly the draws that testing them one by one would keep."""
         x0, y0, x1, y1 = box
+        gap = self.config.gap
         kept_actions: list[np.ndarray] = []
         kept_marks: list[Mark] = []
         centers = np.empty((0, 2))
@@ -246,20 +252,31 @@ class PivotOptimizer:
         for _ in range(self.config.max_tries):
             draws = self._draw(4 * n, widen)
             marks = self.space.to_marks(draws, range(len(draws)), radius)
-            for action, mark in zip(draws, marks, strict=True):
-                (x, y), r = mark.center, mark.radius
-                if not (x0 + r <= x <= x1 - r and y0 + r <= y <= y1 - r):
-                    continue
-                if len(centers):
-                    d = np.hypot(centers[:, 0] - x, centers[:, 1] - y)
-                    if np.any(d < radii + r + self.config.gap * np.maximum(radii, r)):
-                        continue
-                kept_actions.append(action)
-                kept_marks.append(mark)
-                centers = np.vstack([centers, (x, y)])
-                radii = np.append(radii, r)
+            xs = np.array([float(m.center[0]) for m in marks])
+            ys = np.array([float(m.center[1]) for m in marks])
+            rs = np.array([float(m.radius) for m in marks])
+            ok = (x0 + rs <= xs) & (xs <= x1 - rs) & (y0 + rs <= ys) & (ys <= y1 - rs)
+            if len(centers):  # clear of the marks kept in earlier rounds
+                ok &= ~_crowded(centers, radii, xs, ys, rs, gap).any(axis=1)
+            # only the draws still in the running meet each other: crowded[b, a] says that
+            # the b-th of them, tested after the a-th was kept, would be too close to it
+            free = np.flatnonzero(ok)
+            fx, fy, fr = xs[free], ys[free], rs[free]
+            crowded = _crowded(np.stack([fx, fy], axis=1), fr, fx, fy, fr, gap)
+            live = np.ones(len(free), dtype=bool)
+            kept: list[int] = []  # this round's, in order
+            for a, i in enumerate(free.tolist()):
+                if not live[a]:
+                    continue  # too close to a draw kept earlier in this round
+                kept.append(i)
+                kept_actions.append(draws[i])
+                kept_marks.append(marks[i])
                 if len(kept_marks) == n:
                     return np.stack(kept_actions), kept_marks
+                live &= ~crowded[:, a]
+            if kept:
+                centers = np.vstack([centers, np.stack([xs[kept], ys[kept]], axis=1)])
+                radii = np.append(radii, rs[kept])
             widen *= self.config.widen
             if not kept_marks and widen > self.config.widen ** (self.config.max_tries // 2):
                 widen = np.inf  # the fitted spread finds no room at all: sample uniformly
@@ -270,3 +287,17 @@ class PivotOptimizer:
                 "use a smaller radius or a larger image"
             )
         return np.stack(kept_actions), kept_marks
+
+
+def _crowded(
+    centers: np.ndarray,
+    radii: np.ndarray,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    rs: np.ndarray,
+    gap: float,
+) -> np.ndarray:
+    """``[j, i]``: a mark at ``(xs[j], ys[j])`` of radius ``rs[j]`` is closer to the mark at
+    ``centers[i]`` of radius ``radii[i]`` than their radii plus ``gap`` times the larger."""
+    d = np.hypot(centers[None, :, 0] - xs[:, None], centers[None, :, 1] - ys[:, None])
+    return d < radii[None, :] + rs[:, None] + gap * np.maximum(radii[None, :], rs[:, None])

@@ -18,6 +18,7 @@ _BY_NAME = {
     "--sim-latency": "SECONDS", "--timeout": "SECONDS", "--grace": "SECONDS",
     "--max-cost": "USD", "--early-stop": "FRACTION", "--max-length": "PX", "--max-side": "PX",
     "--radius": "PX", "--temperature": "T", "--max-upload": "MB", "--max-steps": "N",
+    "--agree-stop": "FRACTION", "--zoom-min": "FRACTION", "--init-samples": "N|area",
 }  # fmt: skip
 _BY_TYPE = {"int": "N", "float": "NUM", "str": "TEXT", "Path": "PATH", "list[str]": "TEXT"}
 

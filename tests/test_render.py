@@ -434,3 +434,80 @@ def test_a_path_is_drawn_as_one_polyline_into_the_circle() -> None:
     assert tuple(out[150, 150]) == (255, 255, 255)  # the straight line origin → centre is not drawn
     with pytest.raises(ConfigError, match="a path needs an origin"):
         render_marks(img, [Mark(1, (50.0, 50.0), 8.0, path=((1.0, 2.0),))])
+
+
+# --- drawn as one mark at a time would draw them (the fast paths keep every pixel) ------------
+
+
+def _one_mark_at_a_time(image: Image.Image, marks: list[Mark], style: MarkStyle) -> Image.Image:
+    """The reference: each circle's coverage computed alone, pasted, then each label with
+    ``ImageDraw.text`` (no arrows: the marks here have none)."""
+    from PIL import ImageDraw
+
+    from pivot_vlm.prompting import render
+
+    out = image.copy()
+    for mark in marks:
+        cx, cy, r = float(mark.center[0]), float(mark.center[1]), float(mark.radius)
+        x0, y0 = max(0, math.floor(cx - r - 1.0)), max(0, math.floor(cy - r - 1.0))
+        x1 = min(out.width, math.ceil(cx + r + 1.0))
+        y1 = min(out.height, math.ceil(cy + r + 1.0))
+        if x0 >= x1 or y0 >= y1:
+            continue
+        xs = np.arange(x0, x1, dtype=np.float32) + np.float32(0.5 - cx)
+        ys = np.arange(y0, y1, dtype=np.float32) + np.float32(0.5 - cy)
+        dist = np.sqrt(ys[:, None] ** 2 + xs[None, :] ** 2)
+
+        def cover(radius: float, dist: np.ndarray = dist) -> Image.Image:
+            cov = np.clip(np.float32(radius + 0.5) - dist, 0.0, 1.0)
+            return Image.fromarray(np.rint(cov * 255.0).astype(np.uint8))
+
+        fill = mark.color or style.fill
+        ow = render._outline_width(r, style)
+        if ow > 0:
+            out.paste(style.outline, (x0, y0, x1, y1), cover(r))
+            if r - ow > 0:
+                out.paste(fill, (x0, y0, x1, y1), cover(r - ow))
+        else:
+            out.paste(fill, (x0, y0, x1, y1), cover(r))
+    draw = ImageDraw.Draw(out)
+    for mark in marks:
+        if mark.label == 0:
+            continue
+        fill = mark.color or style.fill
+        ink, stroke_ink = render._label_colours(fill, style)
+        font, stroke, (b0, b1, b2, b3) = render._label_layout(str(mark.label), mark.radius, style)
+        x = round(float(mark.center[0]) - (b0 + b2) / 2.0)
+        y = round(float(mark.center[1]) - (b1 + b3) / 2.0)
+        stroke = 0 if stroke_ink == fill else stroke
+        draw.text((x, y), str(mark.label), fill=ink, font=font, stroke_width=stroke,
+                  stroke_fill=stroke_ink if stroke else None)  # fmt: skip
+    return out
+
+
+@pytest.mark.parametrize(
+    "style",
+    [
+        MarkStyle(),
+        MarkStyle(outline_width=0, text_stroke_width=0),
+        MarkStyle(text_stroke_width=3, fill=(20, 20, 200), text_color=(255, 255, 0)),
+        MarkStyle(radius=6.5, font_size=8),
+    ],
+)
+def test_every_pixel_is_what_drawing_one_mark_at_a_time_gives(style: MarkStyle) -> None:
+    rng = np.random.default_rng(11)
+    for _ in range(30):
+        w, h = int(rng.integers(30, 300)), int(rng.integers(30, 200))
+        image = Image.fromarray(rng.integers(0, 256, (h, w, 3), dtype=np.uint8))
+        marks = [
+            Mark(
+                int(rng.choice([i + 1, 0, int(rng.integers(1, 130))])),
+                (float(rng.uniform(-20, w + 20)), float(rng.uniform(-20, h + 20))),
+                float(rng.choice([10.0, 3.5, float(rng.uniform(4, 40))])),
+                color=None if rng.random() < 0.7 else (0, 0, 0),
+            )
+            for i in range(int(rng.integers(1, 14)))
+        ]
+        got = np.asarray(render_marks(image, marks, style))
+        want = np.asarray(_one_mark_at_a_time(image, marks, style))
+        assert np.array_equal(got, want)

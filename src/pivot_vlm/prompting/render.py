@@ -175,6 +175,7 @@ def _font(size: int) -> _Font:
         return ImageFont.load_default()
 
 
+@lru_cache(maxsize=1024)
 def _label_layout(
     text: str, r: float, style: MarkStyle
 ) -> tuple[_Font, int, tuple[int, int, int, int]]:
@@ -199,6 +200,31 @@ def _label_layout(
             stroke = _stroke_width(size, style)
             bbox = font.getbbox(text, stroke_width=stroke)
     return font, stroke, (int(bbox[0]), int(bbox[1]), int(bbox[2]), int(bbox[3]))
+
+
+_STAMP_PAD = 2  # pixels of empty margin around a label's ink on its stamp
+
+
+@lru_cache(maxsize=1024)
+def _label_stamp(
+    text: str, font: _Font, stroke: int, bbox: tuple[int, int, int, int]
+) -> tuple[tuple[int, int], Image.Image | None, Image.Image]:
+    """``text`` drawn once, as coverage masks: (where the masks' top-left corner sits from
+    the text's origin, the stroke's mask or None, the digits' mask). Drawing a label pastes
+    its colours through them, which is exactly what ``ImageDraw.text`` does for the same
+    text at an integer position (its stroke pass, then its fill pass), without rendering the
+    glyphs again for every mark."""
+    b0, b1, b2, b3 = bbox
+    pad = _STAMP_PAD
+    size = (b2 - b0 + 2 * pad, b3 - b1 + 2 * pad)
+    at = (pad - b0, pad - b1)
+
+    def mask(width: int) -> Image.Image:
+        canvas = Image.new("L", size, 0)
+        ImageDraw.Draw(canvas).text(at, text, fill=255, font=font, stroke_width=width)
+        return canvas
+
+    return (b0 - pad, b1 - pad), (mask(stroke) if stroke > 0 else None), mask(0)
 
 
 def _luma(c: RGB) -> float:
@@ -277,33 +303,73 @@ def _arrow_polygon(mark: Mark, style: MarkStyle) -> list[tuple[float, float]] | 
     return [(x - 0.5, y - 0.5) for x, y in pts]
 
 
-def _draw_circle(out: Image.Image, mark: Mark, fill: RGB, style: MarkStyle) -> None:
-    """Anti-aliased disc (outline ring + fill) on a small patch around the mark."""
+_PATCH_BATCH = 1 << 20  # float32 coverage values computed at once, at most (about 4 MB)
+
+
+def _draw_circles(out: Image.Image, marks: Sequence[Mark], style: MarkStyle) -> None:
+    """Anti-aliased discs (outline ring + fill), one mark after another, each on a small patch
+    around its mark. The patches' coverage is computed a batch of marks at a time, in
+    float32, with the values (and so the pixels) that computing each mark's alone gives."""
     width, height = out.size
-    cx, cy = float(mark.center[0]), float(mark.center[1])
-    r = float(mark.radius)
-    x0 = max(0, math.floor(cx - r - 1.0))
-    y0 = max(0, math.floor(cy - r - 1.0))
-    x1 = min(width, math.ceil(cx + r + 1.0))
-    y1 = min(height, math.ceil(cy + r + 1.0))
-    if x0 >= x1 or y0 >= y1:
-        return  # entirely off the image
-    xs = np.arange(x0, x1, dtype=np.float32) + np.float32(0.5 - cx)
-    ys = np.arange(y0, y1, dtype=np.float32) + np.float32(0.5 - cy)
-    dist = np.sqrt(ys[:, None] ** 2 + xs[None, :] ** 2)
-    box = (x0, y0, x1, y1)
-    ow = _outline_width(r, style)
+    placed = []  # (mark, its patch's x0, y0, x1, y1)
+    for mark in marks:
+        cx, cy, r = float(mark.center[0]), float(mark.center[1]), float(mark.radius)
+        x0 = max(0, math.floor(cx - r - 1.0))
+        y0 = max(0, math.floor(cy - r - 1.0))
+        x1 = min(width, math.ceil(cx + r + 1.0))
+        y1 = min(height, math.ceil(cy + r + 1.0))
+        if x0 < x1 and y0 < y1:  # else entirely off the image
+            placed.append((mark, x0, y0, x1, y1))
+    start = 0
+    while start < len(placed):
+        end, most = (
+            start + 1,
+            (placed[start][3] - placed[start][1]) * (placed[start][4] - placed[start][2]),
+        )
+        while end < len(placed):
+            _, x0, y0, x1, y1 = placed[end]
+            most = max(most, (x1 - x0) * (y1 - y0))
+            if most * (end + 1 - start) > _PATCH_BATCH:
+                break
+            end += 1
+        _draw_batch(out, placed[start:end], style)
+        start = end
 
-    def coverage(radius: float) -> Image.Image:
-        cov = np.clip(np.float32(radius + 0.5) - dist, 0.0, 1.0)
-        return Image.fromarray(np.rint(cov * 255.0).astype(np.uint8))
 
-    if ow > 0:
-        out.paste(style.outline, box, coverage(r))
-        if r - ow > 0:
-            out.paste(fill, box, coverage(r - ow))
-    else:
-        out.paste(fill, box, coverage(r))
+def _draw_batch(
+    out: Image.Image, placed: list[tuple[Mark, int, int, int, int]], style: MarkStyle
+) -> None:
+    boxes = np.array([p[1:] for p in placed])
+    cx = np.array([float(p[0].center[0]) for p in placed])
+    cy = np.array([float(p[0].center[1]) for p in placed])
+    radii = [float(p[0].radius) for p in placed]
+    wide = int((boxes[:, 2] - boxes[:, 0]).max())
+    tall = int((boxes[:, 3] - boxes[:, 1]).max())
+    # pixel centres less the mark's centre: exactly np.arange(x0, x1, float32) + f32(0.5 - cx)
+    xs = (np.arange(wide)[None, :] + boxes[:, :1]).astype(np.float32)
+    xs += (0.5 - cx).astype(np.float32)[:, None]
+    ys = (np.arange(tall)[None, :] + boxes[:, 1:2]).astype(np.float32)
+    ys += (0.5 - cy).astype(np.float32)[:, None]
+    dist = np.sqrt(ys[:, :, None] ** 2 + xs[:, None, :] ** 2)
+
+    def coverage(edge: list[float]) -> np.ndarray:
+        limit = np.array([e + 0.5 for e in edge]).astype(np.float32)[:, None, None]
+        return np.rint(np.clip(limit - dist, 0.0, 1.0) * 255.0).astype(np.uint8)
+
+    outline = [_outline_width(r, style) for r in radii]
+    rim = coverage(radii)
+    inner = coverage([r - ow for r, ow in zip(radii, outline, strict=True)])
+    for k, (mark, x0, y0, x1, y1) in enumerate(placed):
+        fill = _colour(mark, style.fill)
+        if outline[k] <= 0:
+            layers = [(fill, rim)]
+        elif radii[k] - outline[k] > 0:
+            layers = [(style.outline, rim), (fill, inner)]
+        else:
+            layers = [(style.outline, rim)]
+        for colour, cover in layers:
+            mask = np.ascontiguousarray(cover[k, : y1 - y0, : x1 - x0])
+            out.paste(colour, (x0, y0, x1, y1), Image.fromarray(mask))
 
 
 def render_marks(
@@ -338,9 +404,7 @@ def render_marks(
             if polygon is not None:
                 draw.polygon(polygon, fill=ink)
 
-    for mark in marks:
-        fill = _colour(mark, style.fill)
-        _draw_circle(out, mark, fill, style)
+    _draw_circles(out, marks, style)
 
     for mark in marks:
         if mark.label == 0:
@@ -353,14 +417,12 @@ def render_marks(
         y = round(float(mark.center[1]) - (b1 + b3) / 2.0)
         if stroke_ink == fill:
             stroke = 0  # the stroke would not show on the fill: skip its costly second pass
-        draw.text(
-            (x, y),
-            text,
-            fill=ink,
-            font=font,
-            stroke_width=stroke,
-            stroke_fill=stroke_ink if stroke > 0 else None,
-        )
+        (dx, dy), stroke_mask, digits = _label_stamp(text, font, stroke, (b0, b1, b2, b3))
+        box = (x + dx, y + dy, x + dx + digits.width, y + dy + digits.height)
+        if stroke_mask is not None:
+            out.paste(stroke_ink, box, stroke_mask)
+        if stroke_mask is None or ink != stroke_ink:
+            out.paste(ink, box, digits)
     return out
 
 

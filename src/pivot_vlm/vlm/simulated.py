@@ -204,11 +204,20 @@ class SimVLM:
         self.fail = fail
         self.name = f"sim:{prof.name}"
         self.calls = 0
+        self._bias: dict[tuple[int, str, float, float], np.ndarray] = {}
 
     def bias_px(self, width: float) -> np.ndarray:
-        """This example's persistent offset in pixels for an image ``width`` wide."""
-        rng = _rng(self.seed, b"bias", self.judge.key.encode())
-        return rng.normal(0.0, self.profile.bias * width, size=2)
+        """This example's persistent offset in pixels for an image ``width`` wide (worked out
+        once per judge and width: a pure function of them, the seed and the profile)."""
+        key = (self.seed, self.judge.key, self.profile.bias, float(width))
+        found = self._bias.get(key)
+        if found is None:
+            rng = _rng(self.seed, b"bias", self.judge.key.encode())
+            found = rng.normal(0.0, self.profile.bias * width, size=2)
+            if len(self._bias) >= 64:
+                self._bias.clear()
+            self._bias[key] = found
+        return found.copy()
 
     def depth_bias(self) -> float:
         """This example's persistent relative error in perceived depth (0.1: 10 % too far)."""

@@ -10,7 +10,7 @@ import pytest
 
 from pivot_vlm import ConfigError, PivotConfig, PointJudge, SimVLM, run
 from pivot_vlm.prompting.templates import MAX_PROMPT_CHARS, get_template
-from pivot_vlm.trace.records import load_trace
+from pivot_vlm.trace.reading import load_trace
 from pivot_vlm.trace.report import EMBED_LIMIT, render_report
 
 

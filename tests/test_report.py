@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from pivot_vlm.trace.records import SCHEMA
 from pivot_vlm.trace.report import render_report, write_report
+from pivot_vlm.trace.schema import SCHEMA
 
 XSS = "<script>alert(1)</script>"
 JPEG_SRC = "data:image/jpeg;base64,"

@@ -9,7 +9,8 @@ import pytest
 from PIL import Image
 
 from pivot_vlm import PivotConfig, PivotError, PointJudge, SimVLM, run
-from pivot_vlm.trace.records import SCHEMA, load_trace
+from pivot_vlm.trace.reading import load_trace
+from pivot_vlm.trace.schema import SCHEMA
 
 
 def test_written_folder_round_trips(photo: Path, tmp_path: Path) -> None:

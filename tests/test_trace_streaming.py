@@ -18,9 +18,12 @@ import pytest
 
 from pivot_vlm import PivotConfig, PivotError, PivotResult, PointJudge, SimVLM, Usage, run
 from pivot_vlm.engine.runner import arun
-from pivot_vlm.trace import records
-from pivot_vlm.trace.records import CALL_LISTS, CallList, load_trace, scan_trace
+from pivot_vlm.trace import reading, spool
+from pivot_vlm.trace.call import CallRecord
+from pivot_vlm.trace.reading import TraceScan, load_trace, scan_trace
 from pivot_vlm.trace.report import render_report, write_report
+from pivot_vlm.trace.schema import CALL_LISTS
+from pivot_vlm.trace.spool import CallList
 
 # all three call lists used: a direct guess first, then the iterations, then the aggregation
 CONFIG = PivotConfig(iterations=3, parallel=3, init="direct", aggregate="vlm", seed=4)
@@ -56,7 +59,7 @@ def test_result_trace_lists_every_call_as_a_run_without_a_folder_would(
     assert len(on_disk.records) == on_disk.calls and on_disk.records[0].stage == "init"
     assert on_disk.records[-1].stage == "aggregate" and on_disk.records[-11].stage == "init"
 
-    def call(r: records.CallRecord) -> tuple[str, int, int]:
+    def call(r: CallRecord) -> tuple[str, int, int]:
         return (r.stage, -1 if r.instance is None else r.instance, r.index)
 
     # the same calls, matched by stage, instance and index (the order they come back may vary)
@@ -94,7 +97,7 @@ def test_the_calls_stay_readable_when_the_folder_is_gone(photo: Path, tmp_path: 
 def test_a_live_trace_is_valid_and_complete_after_every_call(photo: Path, tmp_path: Path) -> None:
     seen: list[str] = []
 
-    def check(record: records.CallRecord) -> None:
+    def check(record: CallRecord) -> None:
         seen.append(record.request_sha256)
         data = load_trace(tmp_path)  # after each call: a whole, valid trace.json with it
         calls = [c for k in ("init_calls", "iterations", "aggregation_calls") for c in data[k]]
@@ -191,7 +194,7 @@ def test_values_split_across_reads_are_read_whole(n: int) -> None:
     }
     for indent in (None, 1):
         text = json.dumps(doc, indent=indent)
-        events = list(records._JSONStream(_Trickle(text, n)).events())
+        events = list(reading._JSONStream(_Trickle(text, n)).events())
         fields = {k: v for kind, k, v in events if kind == "field"}
         calls = [v for kind, _, v in events if kind == "call"]
         assert calls == doc["iterations"] and fields["calls"] == 123456
@@ -201,7 +204,7 @@ def test_values_split_across_reads_are_read_whole(n: int) -> None:
 def test_old_traces_give_their_descriptors_back_and_keep_their_calls(
     photo: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(records, "_OPEN_SPOOLS", 2)
+    monkeypatch.setattr(spool, "_OPEN_SPOOLS", 2)
     config = PivotConfig(iterations=2, parallel=2)
     results = [_run(photo, tmp_path / str(i), config) for i in range(4)]
     spools = [r.trace.iterations._spool for r in results]  # type: ignore[attr-defined]
@@ -228,11 +231,11 @@ def test_a_report_that_cannot_be_finished_leaves_the_old_one(
     result = _run(photo, tmp_path)
     before = result.report_path.read_bytes()
 
-    def broken(self: records.TraceScan) -> Iterator[tuple[str, dict[str, Any]]]:
+    def broken(self: TraceScan) -> Iterator[tuple[str, dict[str, Any]]]:
         raise PivotError("cannot read trace: changed under us")
         yield
 
-    monkeypatch.setattr(records.TraceScan, "calls", broken)
+    monkeypatch.setattr(TraceScan, "calls", broken)
     with pytest.raises(PivotError, match="changed under us"):
         write_report(tmp_path)
     assert result.report_path.read_bytes() == before and not list(tmp_path.glob("*.tmp"))

@@ -15,8 +15,9 @@ except ImportError:  # Windows
     fcntl = None  # type: ignore[assignment]
 
 from pivot_vlm.errors import ConfigError
-from pivot_vlm.trace.records import SCHEMA, Trace
+from pivot_vlm.trace.records import Trace
 from pivot_vlm.trace.report import write_report
+from pivot_vlm.trace.schema import SCHEMA
 
 
 def check_writable(folder: Path) -> None:

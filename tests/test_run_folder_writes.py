@@ -1,5 +1,6 @@
-"""A run's folder written off the event loop: the same trace as in memory, the calls in the
-order they came back, ``report=False`` (the server's runs), and cancellation mid-run."""
+"""A run's folder as it is written: the same trace as in memory, the calls in the order they
+came back (each image on disk when ``on_call`` hears of it), ``report=False`` (the server's
+runs), and cancellation mid-run."""
 
 from __future__ import annotations
 

@@ -10,8 +10,7 @@ from __future__ import annotations
 import asyncio
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from dataclasses import dataclass
 
 import numpy as np
 from PIL import Image
@@ -31,8 +30,6 @@ from pivot_vlm.spaces import ActionSpace, PixelSpace, extent
 from pivot_vlm.trace.records import CallRecord, Trace
 from pivot_vlm.usage import Usage
 from pivot_vlm.vlm.base import VLM, ImagePart, request_fingerprint
-
-T = TypeVar("T")
 
 
 @dataclass
@@ -54,7 +51,6 @@ class RunContext:
     fatal: VLMError | None = None  # a failure no later call can escape: the run stops
     context: tuple[ImagePart, ...] = ()  # sent before the current view in every query
     agree: Agreement | None = None  # agree_stop's shared check of the instances
-    adding: asyncio.Lock = field(default_factory=asyncio.Lock)  # one record at a time
 
 
 async def direct_start(ctx: RunContext) -> Gaussian | None:
@@ -103,7 +99,7 @@ async def direct_start(ctx: RunContext) -> Gaussian | None:
         request_sha256=request_fingerprint(ans.messages),
         stage="init",
     )
-    await record_call(ctx, record, ctx.trace.init_calls)
+    record_call(ctx, record, ctx.trace.init_calls)
     return initial
 
 
@@ -183,40 +179,10 @@ async def query(
     return record, ranked
 
 
-async def record_call(ctx: RunContext, record: CallRecord, into: list[CallRecord]) -> None:
-    """Add ``record`` to the trace, then tell ``on_call``. With a folder open the record goes
-    to disk (its image, its spooled record, a live trace.json rewrite) in a thread, one
-    record of the run at a time and in the order the calls came back, so the event loop
-    goes on meanwhile; a cancellation waits for the record to be kept (it was paid for)."""
-    if ctx.trace.folder is None:
-        kept = ctx.trace.add(record, into)
-    else:
-        job = asyncio.ensure_future(_add_in_turn(ctx, record, into))
-        try:
-            kept = await asyncio.shield(job)
-        except asyncio.CancelledError:
-            await asyncio.wait({job})
-            if not job.cancelled() and job.exception() is None and ctx.on_call is not None:
-                ctx.on_call(job.result())
-            raise
+def record_call(ctx: RunContext, record: CallRecord, into: list[CallRecord]) -> None:
+    record = ctx.trace.add(record, into)
     if ctx.on_call is not None:
-        ctx.on_call(kept)
-
-
-async def _add_in_turn(ctx: RunContext, record: CallRecord, into: list[CallRecord]) -> CallRecord:
-    async with ctx.adding:  # FIFO: the records keep the order their calls came back in
-        return await asyncio.to_thread(ctx.trace.add, record, into)
-
-
-async def off_loop(fn: Callable[..., T], *args: Any) -> T:
-    """``fn(*args)`` in a thread; when the caller is cancelled meanwhile, ``fn`` still runs to
-    its end before the cancellation goes on (so nothing else touches what it writes)."""
-    job = asyncio.ensure_future(asyncio.to_thread(fn, *args))
-    try:
-        return await asyncio.shield(job)
-    except asyncio.CancelledError:
-        await asyncio.wait({job})
-        raise
+        ctx.on_call(record)
 
 
 def error_line(exc: BaseException) -> str:

@@ -21,14 +21,7 @@ import numpy as np
 from pivot_vlm.engine.agreement import Agreement
 from pivot_vlm.engine.answers import combine, instance_answer
 from pivot_vlm.engine.budget import Budget
-from pivot_vlm.engine.calls import (
-    RunContext,
-    direct_start,
-    error_line,
-    off_loop,
-    query,
-    record_call,
-)
+from pivot_vlm.engine.calls import RunContext, direct_start, error_line, query, record_call
 from pivot_vlm.engine.config import PivotConfig
 from pivot_vlm.engine.distributions import Gaussian
 from pivot_vlm.engine.optimizer import PivotOptimizer
@@ -72,8 +65,7 @@ async def arun(
     like it; the trace keeps them (``images/context0.jpg``, …). A direct-pointing start
     (``init="direct"``) is asked about ``image`` alone. ``report=False`` leaves a finished
     run's ``report.html`` unwritten (a server renders it when first asked for; a failed or
-    interrupted run's folder still gets its report). The folder is written off the event
-    loop, in a thread, so concurrent runs go on meanwhile.
+    interrupted run's folder still gets its report).
     """
     config = config or PivotConfig()
     if not isinstance(instruction, str) or not instruction.strip():
@@ -169,7 +161,10 @@ async def arun(
     )
     trace_path = report_path = None
     if out_dir is not None:
-        trace_path, report_path = await _write_folder(ctx.trace, Path(out_dir), report)
+        if report:
+            trace_path, report_path = write_run(ctx.trace, out_dir)
+        else:
+            trace_path = ctx.trace.write(out_dir)
     return PivotResult(
         action=action,
         pixel=pixel,
@@ -281,7 +276,7 @@ async def _iterate(ctx: RunContext, index: int, opt: PivotOptimizer) -> tuple[in
             best=_as_tuple(opt.best),
             answer=_as_tuple(instance_answer(opt, cfg.answer)),
         )
-        await record_call(ctx, record, ctx.trace.iterations)
+        record_call(ctx, record, ctx.trace.iterations)
         if ctx.fatal is not None:
             raise ctx.fatal
         done += 1
@@ -322,23 +317,13 @@ async def _aggregate(ctx: RunContext, instances: Sequence[InstanceResult]) -> np
         labels = list(range(1, len(answers) + 1))
         marks = ctx.space.to_marks(stacked, labels, ctx.radius)
         record, ranked = await query(ctx, None, 0, marks, stacked, 1)
-        await record_call(ctx, replace(record, stage="aggregate"), ctx.trace.aggregation_calls)
+        record_call(ctx, replace(record, stage="aggregate"), ctx.trace.aggregation_calls)
         if ctx.fatal is not None:
             raise ctx.fatal
         if ranked:
             return stacked[ranked[0] - 1]
     votes = [v for r in instances for v in r.votes]
     return combine(ctx.config.aggregate, stacked, votes, ctx.space)
-
-
-async def _write_folder(trace: Trace, out_dir: Path, report: bool) -> tuple[Path, Path | None]:
-    """Write the finished run's folder in a thread (zlib and file I/O release the GIL); a
-    cancellation meanwhile waits for the folder to be whole before it goes on."""
-
-    def write() -> tuple[Path, Path | None]:
-        return write_run(trace, out_dir) if report else (trace.write(out_dir), None)
-
-    return await off_loop(write)
 
 
 def _as_tuple(action: np.ndarray | None) -> tuple[float, ...] | None:

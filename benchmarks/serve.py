@@ -10,7 +10,8 @@ a small image) sequentially: through the server (POST /v1/runs, wait=true) and i
 latencies). ``--clients`` clients, each running one run after another (3 iterations × 3
 instances, ``--latency`` simulated) for ``--seconds``; the ideal is
 ``clients / (iterations × latency)`` runs a second. The same load is then run in-process
-(the library alone, writing the same folders) for comparison.
+(the library alone, writing the same folders) for comparison, in one process and split over
+``--processes`` processes (what worker processes would give on the machine).
 
 (c) target: the server's resident memory flat across 1,000 runs (``--memory-runs``, 8
 clients at zero latency, sampled every 100 runs).
@@ -25,6 +26,7 @@ import argparse
 import asyncio
 import base64
 import io
+import json
 import os
 import platform
 import statistics
@@ -280,7 +282,9 @@ def summarise(name: str, done: list[tuple[float, float]], seconds: float, ideal_
     )
 
 
-def part_b(clients: int, seconds: float, latency: float, iterations: int = 3) -> None:
+def part_b(
+    clients: int, seconds: float, latency: float, iterations: int = 3, processes: int = 2
+) -> None:
     image = small_image()
     body = request(image, iterations=iterations)
     ideal_run = iterations * latency
@@ -290,11 +294,12 @@ def part_b(clients: int, seconds: float, latency: float, iterations: int = 3) ->
     with tempfile.TemporaryDirectory() as tmp:
         proc, url = start_server(Path(tmp) / "data", latency, clients)
         try:
-            rss0, cpu0 = rss_mib(proc.pid), cpu_s(proc.pid)
+            rss0, cpu0, mine = rss_mib(proc.pid), cpu_s(proc.pid), time.process_time()
             done, memory, failures = asyncio.run(
                 part_b_clients(url, body, clients, seconds, proc.pid)
             )
             rss_end, cpu = rss_mib(proc.pid), cpu_s(proc.pid) - cpu0
+            mine = time.process_time() - mine
         finally:
             stop_server(proc)
         summarise("server ", done, seconds, ideal_run, ideal_rate)
@@ -302,7 +307,8 @@ def part_b(clients: int, seconds: float, latency: float, iterations: int = 3) ->
         p99 = pct([d for _, d in done], 99)
         per_run = cpu / max(1, len(done)) * 1e3
         print(f"      failed {failures}; the server used {cpu:.1f} s of CPU = {per_run:.1f} ms a "
-              f"run (one core serves at most {1000 / per_run:.1f} runs/s)")  # fmt: skip
+              f"run (one core serves at most {1000 / per_run:.1f} runs/s); the clients "
+              f"{mine:.1f} s = {mine / max(1, len(done)) * 1e3:.1f} ms a run")  # fmt: skip
         print(f"      targets: rate >= 90 %: {'met' if rate >= 0.9 * ideal_rate else 'MISSED'}; "
               f"p99 <= 1.3 x: {'met' if p99 <= 1.3 * ideal_run else 'MISSED'}")  # fmt: skip
         shown = ", ".join(f"{n}: {m:.0f}" for n, m in memory[:: max(1, len(memory) // 6)])
@@ -317,6 +323,47 @@ def part_b(clients: int, seconds: float, latency: float, iterations: int = 3) ->
         per_run = (time.process_time() - c0) / max(1, len(lib)) * 1e3
         summarise("library", lib, seconds, ideal_run, ideal_rate)
         print(f"      (the same load in-process, no server: {per_run:.1f} ms of CPU a run)")
+        if processes > 1:
+            split, cpu = library_processes(
+                clients, seconds, latency, Path(tmp) / "split", iterations, processes
+            )
+            summarise(f"library, {processes} processes", split, seconds, ideal_run, ideal_rate)
+            print(f"      (the same load split over {processes} processes of "
+                  f"{clients // processes} loops each: {cpu:.1f} ms of CPU a run)")  # fmt: skip
+
+
+def library_processes(
+    clients: int, seconds: float, latency: float, folder: Path, iterations: int, processes: int
+) -> tuple[list[tuple[float, float]], float]:
+    """``library_load`` in ``processes`` processes at once, ``clients // processes`` loops
+    each: what running the runs in worker processes would give on this machine."""
+    args = [sys.executable, __file__, "--seconds", str(seconds), "--latency", str(latency),
+            "--iterations", str(iterations),
+            "--library-share", str(clients // processes)]  # fmt: skip
+    procs = [
+        subprocess.Popen([*args, str(folder / f"p{i}")], stdout=subprocess.PIPE, text=True)
+        for i in range(processes)
+    ]
+    done: list[tuple[float, float]] = []
+    cpu = runs = 0.0
+    for proc in procs:
+        out, _ = proc.communicate()
+        got = json.loads(out.strip().splitlines()[-1])
+        done += [tuple(x) for x in got["done"]]
+        cpu += got["cpu_s"]
+        runs += len(got["done"])
+    return done, cpu / max(1.0, runs) * 1e3
+
+
+def library_share(
+    clients: int, seconds: float, latency: float, folder: str, iterations: int
+) -> None:
+    """One process's share of ``library_processes``: its runs as JSON on stdout."""
+    c0 = time.process_time()
+    done = asyncio.run(
+        library_load(small_image(), clients, seconds, latency, Path(folder), iterations)
+    )
+    print(json.dumps({"done": done, "cpu_s": time.process_time() - c0}))
 
 
 async def memory_runs(url: str, body: dict, runs: int, clients: int, pid: int) -> list:
@@ -366,13 +413,26 @@ def main() -> None:
     ap.add_argument("--skip-b", action="store_true")
     ap.add_argument("--iterations", type=int, default=3, help="(b) iterations per run")
     ap.add_argument("--memory-runs", type=int, default=1100, help="(c) runs (0: skip)")
+    ap.add_argument(
+        "--processes",
+        type=int,
+        default=2,
+        help="(b) the in-process load also split over this many processes (<2: not)",
+    )
+    ap.add_argument(
+        "--library-share", nargs=2, metavar=("CLIENTS", "FOLDER"), help=argparse.SUPPRESS
+    )  # one process of --processes
     args = ap.parse_args()
+    if args.library_share:
+        share, folder = args.library_share
+        library_share(int(share), args.seconds, args.latency, folder, args.iterations)
+        return
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"python {platform.python_version()}, load average {os.getloadavg()[0]:.2f}")  # fmt: skip
     if not args.skip_a:
         part_a(args.runs)
     if not args.skip_b:
-        part_b(args.clients, args.seconds, args.latency, args.iterations)
+        part_b(args.clients, args.seconds, args.latency, args.iterations, args.processes)
     if args.memory_runs:
         part_c(args.memory_runs)
 

@@ -76,13 +76,16 @@ def same_run(body: dict) -> RunPlan:
     return plan(req, image, default_vlm=None, allow=("sim",), max_cost=None)
 
 
-def start_server(data: Path, latency: float, max_runs: int) -> tuple[subprocess.Popen, str]:
+def start_server(
+    data: Path, latency: float, max_runs: int, workers: int = 0
+) -> tuple[subprocess.Popen, str]:
     args = [
         sys.executable, "-m", "pivot_vlm", "serve", "--no-demo", "--port", "0",
         "--data", str(data), "--sim-latency", str(latency), "--max-runs", str(max_runs),
         "--max-queue", str(max(64, max_runs)), "--no-cache",
     ]  # fmt: skip
-    proc = subprocess.Popen(args, stderr=subprocess.PIPE, text=True)
+    env = {**os.environ, "PIVOT_SERVE_WORKERS": str(workers)}
+    proc = subprocess.Popen(args, stderr=subprocess.PIPE, text=True, env=env)
     assert proc.stderr is not None
     line = proc.stderr.readline()
     if "serving on" not in line:
@@ -235,7 +238,7 @@ async def part_b_clients(
                     continue
                 done.append((t1 - start, t1 - t0))
                 if len(done) % 100 == 0:
-                    memory.append((len(done), rss_mib(pid)))
+                    memory.append((len(done), tree_rss_mib(pid)))
 
         await asyncio.gather(*(client() for _ in range(clients)))
     return done, memory, failures
@@ -282,8 +285,74 @@ def summarise(name: str, done: list[tuple[float, float]], seconds: float, ideal_
     )
 
 
+def server_load(
+    data: Path, body: dict, clients: int, seconds: float, latency: float, workers: int,
+    ideal_run: float, ideal_rate: float,
+) -> None:  # fmt: skip
+    """(b) against one server (``workers`` worker processes): its figures, printed."""
+    proc, url = start_server(data, latency, clients, workers)
+    try:
+        time.sleep(3.0 if workers else 0.0)  # the workers start in the background
+        rss0, cpu0, mine = tree_rss_mib(proc.pid), tree_cpu_s(proc.pid), time.process_time()
+        done, memory, failures = asyncio.run(part_b_clients(url, body, clients, seconds, proc.pid))
+        rss_end, cpu = tree_rss_mib(proc.pid), tree_cpu_s(proc.pid) - cpu0
+        mine = time.process_time() - mine
+    finally:
+        stop_server(proc)
+    name = f"server, {workers} worker processes" if workers else "server, no workers"
+    summarise(name, done, seconds, ideal_run, ideal_rate)
+    rate = sum(1 for end, _ in done if end <= seconds) / seconds
+    p99 = pct([d for _, d in done], 99)
+    per_run = cpu / max(1, len(done)) * 1e3
+    print(f"      failed {failures}; the server{' and its workers' if workers else ''} used "
+          f"{cpu:.1f} s of CPU = {per_run:.1f} ms a run; the clients {mine:.1f} s = "
+          f"{mine / max(1, len(done)) * 1e3:.1f} ms a run")  # fmt: skip
+    print(f"      targets: rate >= 90 %: {'met' if rate >= 0.9 * ideal_rate else 'MISSED'}; "
+          f"p99 <= 1.3 x: {'met' if p99 <= 1.3 * ideal_run else 'MISSED'}")  # fmt: skip
+    shown = ", ".join(f"{n}: {m:.0f}" for n, m in memory[:: max(1, len(memory) // 6)])
+    print(f"      RSS MiB (the server process{' and its workers' if workers else ''}): at start "
+          f"{rss0:.0f}; after N runs {shown}; end {rss_end:.0f}")  # fmt: skip
+    by = dict(memory)
+    if 100 in by and 1000 in by:
+        print(f"      RSS from run 100 to run 1000: {by[1000] - by[100]:+.1f} MiB")
+
+
+def tree_pids(pid: int) -> list[int]:
+    """``pid`` and its children (a server's worker processes)."""
+    try:
+        kids = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    except OSError:
+        kids = []
+    return [pid, *(int(k) for k in kids)]
+
+
+def tree_cpu_s(pid: int) -> float:
+    total = 0.0
+    for p in tree_pids(pid):
+        try:
+            total += cpu_s(p)
+        except OSError:
+            pass
+    return total
+
+
+def tree_rss_mib(pid: int) -> float:
+    total = 0.0
+    for p in tree_pids(pid):
+        try:
+            total += rss_mib(p)
+        except OSError:
+            pass
+    return total
+
+
 def part_b(
-    clients: int, seconds: float, latency: float, iterations: int = 3, processes: int = 2
+    clients: int,
+    seconds: float,
+    latency: float,
+    iterations: int = 3,
+    processes: int = 2,
+    workers: int = 2,
 ) -> None:
     image = small_image()
     body = request(image, iterations=iterations)
@@ -292,30 +361,9 @@ def part_b(
     print(f"(b) {clients} clients x {seconds:g} s, {iterations} iterations x 3 instances, "
           f"sim latency {latency:g} s (±20 % jitter), {W}x{H} PNG")  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
-        proc, url = start_server(Path(tmp) / "data", latency, clients)
-        try:
-            rss0, cpu0, mine = rss_mib(proc.pid), cpu_s(proc.pid), time.process_time()
-            done, memory, failures = asyncio.run(
-                part_b_clients(url, body, clients, seconds, proc.pid)
-            )
-            rss_end, cpu = rss_mib(proc.pid), cpu_s(proc.pid) - cpu0
-            mine = time.process_time() - mine
-        finally:
-            stop_server(proc)
-        summarise("server ", done, seconds, ideal_run, ideal_rate)
-        rate = sum(1 for end, _ in done if end <= seconds) / seconds
-        p99 = pct([d for _, d in done], 99)
-        per_run = cpu / max(1, len(done)) * 1e3
-        print(f"      failed {failures}; the server used {cpu:.1f} s of CPU = {per_run:.1f} ms a "
-              f"run (one core serves at most {1000 / per_run:.1f} runs/s); the clients "
-              f"{mine:.1f} s = {mine / max(1, len(done)) * 1e3:.1f} ms a run")  # fmt: skip
-        print(f"      targets: rate >= 90 %: {'met' if rate >= 0.9 * ideal_rate else 'MISSED'}; "
-              f"p99 <= 1.3 x: {'met' if p99 <= 1.3 * ideal_run else 'MISSED'}")  # fmt: skip
-        shown = ", ".join(f"{n}: {m:.0f}" for n, m in memory[:: max(1, len(memory) // 6)])
-        print(f"      server RSS MiB: at start {rss0:.0f}; after N runs {shown}; end {rss_end:.0f}")
-        by = dict(memory)
-        if 100 in by and 1000 in by:
-            print(f"      RSS from run 100 to run 1000: {by[1000] - by[100]:+.1f} MiB")
+        for n, count in enumerate(sorted({0, workers})):
+            data = Path(tmp) / f"data{n}"
+            server_load(data, body, clients, seconds, latency, count, ideal_run, ideal_rate)
         c0 = time.process_time()
         lib = asyncio.run(
             library_load(image, clients, seconds, latency, Path(tmp) / "lib", iterations)
@@ -414,6 +462,10 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=3, help="(b) iterations per run")
     ap.add_argument("--memory-runs", type=int, default=1100, help="(c) runs (0: skip)")
     ap.add_argument(
+        "--workers", type=int, default=2,
+        help="(b) also a server with this many worker processes (0: not)",
+    )  # fmt: skip
+    ap.add_argument(
         "--processes",
         type=int,
         default=2,
@@ -432,7 +484,9 @@ def main() -> None:
     if not args.skip_a:
         part_a(args.runs)
     if not args.skip_b:
-        part_b(args.clients, args.seconds, args.latency, args.iterations, args.processes)
+        part_b(
+            args.clients, args.seconds, args.latency, args.iterations, args.processes, args.workers
+        )
     if args.memory_runs:
         part_c(args.memory_runs)
 

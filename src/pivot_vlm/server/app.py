@@ -32,6 +32,7 @@ from pivot_vlm.server.runs import Run, RunManager
 from pivot_vlm.server.store import RUN_ID, ensure_report, live_report
 from pivot_vlm.server.uploads import field_name, read_run_request
 from pivot_vlm.server.vlms import VLMPool
+from pivot_vlm.server.workers import WorkerPool, workers_from_env
 from pivot_vlm.trace.folder import probe_writable
 from pivot_vlm.vlm.spec import ProviderOptions
 
@@ -56,6 +57,9 @@ class ServeSettings:
     sim_latency: float | None = None
     cors: tuple[str, ...] = ()
     demo: bool = True
+    # worker processes for the runs of a per-run VLM (the simulator); 0: every run in the
+    # server process. Default: PIVOT_SERVE_WORKERS (0 when unset)
+    workers: int = field(default_factory=lambda: workers_from_env())
 
     @property
     def allowed(self) -> tuple[str, ...]:
@@ -75,7 +79,9 @@ def create_app(settings: ServeSettings, mount_demo: DemoMounter | None = None) -
     if settings.vlm:
         pool.check(settings.vlm)  # a default model that cannot be made fails at start
     manager = RunManager(settings.data, pool, max_runs=settings.max_runs,
-                         max_queue=settings.max_queue)  # fmt: skip
+                         max_queue=settings.max_queue,
+                         workers=WorkerPool(settings.workers, settings.sim_latency)
+                         if settings.workers > 0 else None)  # fmt: skip
     demo = {"state": "off" if mount_demo is None or not settings.demo else "loading"}
 
     @asynccontextmanager
@@ -145,14 +151,19 @@ def create_app(settings: ServeSettings, mount_demo: DemoMounter | None = None) -
     @app.get("/healthz")
     async def healthz() -> JSONResponse:
         """``ok`` once the API answers (``stopping`` while it drains, with 503); runs running
-        and queued; the web demo's state."""
+        and queued; the web demo's state; the worker processes ready and the runs they took."""
         live = manager.live
         ok = manager.state == "ready"
+        workers = manager.workers
         body = {
             "status": "ok" if ok else "stopping" if manager.state != "starting" else "starting",
             "running": sum(1 for r in live if r.status == "running"),
             "queued": sum(1 for r in live if r.status == "queued"),
             "demo": demo["state"],
+            "workers": {
+                "ready": 0 if workers is None else workers.ready,
+                "runs": 0 if workers is None else workers.taken,
+            },  # fmt: skip
         }
         return JSONResponse(body, 200 if ok else 503)
 

@@ -37,7 +37,7 @@ from pivot_vlm.server.store import (
     write_status,
 )
 from pivot_vlm.server.vlms import VLMPool
-from pivot_vlm.trace.records import CallRecord
+from pivot_vlm.server.workers import WorkerPool, call_event
 from pivot_vlm.usage import Usage
 
 PING_S = 15.0  # an idle event stream sends a comment this often, so proxies keep it open
@@ -156,6 +156,7 @@ class RunManager:
         max_runs: int = 4,
         max_queue: int = 64,
         keep: int = 256,
+        workers: WorkerPool | None = None,
     ) -> None:
         self.root = Path(data) / "runs"
         self.pool = pool
@@ -169,6 +170,8 @@ class RunManager:
         self._slots: asyncio.Semaphore | None = None
         self._recovering: asyncio.Task[None] | None = None
         self._recover_lock = threading.Lock()
+        self.workers = workers  # runs of a per-run VLM go to these processes once they are up
+        self._workers_up: asyncio.Task[None] | None = None
 
     # -- life -------------------------------------------------------------------------------
     async def start(self) -> None:
@@ -179,6 +182,8 @@ class RunManager:
         self._slots = asyncio.Semaphore(self.max_runs)
         self.state = "ready"
         self._recovering = asyncio.create_task(asyncio.to_thread(self._recover_all))
+        if self.workers is not None:
+            self._workers_up = asyncio.create_task(self.workers.start())
 
     def _recover_all(self) -> None:
         for run_id in list(self._ids):
@@ -232,6 +237,10 @@ class RunManager:
         self.state = "stopped"
         if self._recovering is not None:
             await asyncio.wait({self._recovering})
+        if self.workers is not None:
+            if self._workers_up is not None:
+                await asyncio.wait({self._workers_up})
+            await self.workers.stop()
         await self.pool.aclose()
 
     # -- requests ---------------------------------------------------------------------------
@@ -348,22 +357,28 @@ class RunManager:
         run.status = "running"  # on disk it stays "queued" until it ends (one rewrite fewer)
         run.started = time.monotonic()
         run.notify()
-        vlm = self.pool.get(plan.vlm, plan.judge, plan.config.seed)
 
-        def on_call(record: CallRecord) -> None:
+        def on_event(event: dict[str, Any], usage: Usage) -> None:
             run.calls += 1
-            run.spent = run.spent + record.usage
-            self._event(run, call_event(run.id, record))
+            run.spent = run.spent + usage
+            self._event(run, event)
 
-        result = await arun(
-            plan.image, plan.instruction, vlm, plan.space, plan.config,
-            out_dir=run.folder, on_call=on_call, ground_truth=plan.truth, live_trace=True,
-            report=run.report,
-        )  # fmt: skip
-        pixel = (float(result.pixel[0]), float(result.pixel[1]))
-        run.answer = {"action": [float(v) for v in result.action], "pixel": list(pixel)}
-        run.usage = result.usage.to_dict()
-        run.wall_s = round(result.wall_s, 6)
+        if self.workers is not None and self.workers.takes(plan.vlm):
+            got = await self.workers.execute(run.id, plan, run.folder, run.report, on_event)
+            action, pixel, usage, wall = got["action"], got["pixel"], got["usage"], got["wall_s"]
+        else:
+            vlm = self.pool.get(plan.vlm, plan.judge, plan.config.seed)
+            result = await arun(
+                plan.image, plan.instruction, vlm, plan.space, plan.config, out_dir=run.folder,
+                on_call=lambda r: on_event(call_event(run.id, r), r.usage),
+                ground_truth=plan.truth, live_trace=True, report=run.report,
+            )  # fmt: skip
+            action = [float(v) for v in result.action]
+            pixel = (float(result.pixel[0]), float(result.pixel[1]))
+            usage, wall = result.usage, result.wall_s
+        run.answer = {"action": action, "pixel": list(pixel)}
+        run.usage = usage.to_dict()
+        run.wall_s = round(wall, 6)
         if plan.judge is not None:
             run.truth_outcome = outcome(plan.judge, pixel, plan.image.size)
         self._finish(run, "done", None)
@@ -409,21 +424,3 @@ class RunManager:
         self._done.move_to_end(run.id)
         while len(self._done) > self.keep:
             self._done.popitem(last=False)
-
-
-def call_event(run_id: str, r: CallRecord) -> dict[str, Any]:
-    """The event of one finished call: which instance and iteration, the labels selected,
-    the annotated image's URL and the refitted mean."""
-    mean = None if r.distribution is None else r.distribution.get("mean")
-    return {
-        "type": "call",
-        "stage": r.stage,
-        "instance": r.instance,
-        "iteration": r.index,
-        "selected": list(r.selected),
-        "image": f"/v1/runs/{run_id}/images/{Path(r.image_name).name}",
-        "mean": None if mean is None else [float(v) for v in mean],
-        "error": r.error,
-        "latency_s": round(r.latency_s, 6),
-        "cached": r.cached,
-    }

@@ -427,24 +427,27 @@ async def memory_runs(url: str, body: dict, runs: int, clients: int, pid: int) -
                 assert r.status_code == 200 and r.json()["status"] == "done", r.text[:200]
                 finished += 1
                 if finished % 100 == 0:
-                    samples.append((finished, rss_mib(pid)))
+                    samples.append((finished, tree_rss_mib(pid)))
 
         await asyncio.gather(*(client() for _ in range(clients)))
     return samples
 
 
-def part_c(runs: int, clients: int = 8) -> None:
-    """Resident memory across ``runs`` runs (zero latency, ``clients`` at once)."""
+def part_c(runs: int, clients: int = 8, workers: int = 0) -> None:
+    """Resident memory across ``runs`` runs (zero latency, ``clients`` at once), of the
+    server and its ``workers`` worker processes."""
     body = request(small_image())
     with tempfile.TemporaryDirectory() as tmp:
-        proc, url = start_server(Path(tmp) / "data", 0.0, clients)
+        proc, url = start_server(Path(tmp) / "data", 0.0, clients, workers)
         try:
-            start = rss_mib(proc.pid)
+            time.sleep(3.0 if workers else 0.0)  # the workers start in the background
+            start = tree_rss_mib(proc.pid)
             samples = asyncio.run(memory_runs(url, body, runs, clients, proc.pid))
         finally:
             stop_server(proc)
     shown = ", ".join(f"{n}: {m:.1f}" for n, m in samples)
-    print(f"(c) {runs} runs, {clients} clients, sim latency 0: server RSS MiB at start "
+    print(f"(c) {runs} runs, {clients} clients, sim latency 0, {workers} worker processes: "
+          f"RSS MiB (the server and its workers) at start "
           f"{start:.1f}; after N runs {shown}")  # fmt: skip
     by = dict(samples)
     if 100 in by and 1000 in by:
@@ -488,7 +491,9 @@ def main() -> None:
             args.clients, args.seconds, args.latency, args.iterations, args.processes, args.workers
         )
     if args.memory_runs:
-        part_c(args.memory_runs)
+        part_c(args.memory_runs, workers=0)
+        if args.workers:
+            part_c(args.memory_runs, workers=args.workers)
 
 
 if __name__ == "__main__":

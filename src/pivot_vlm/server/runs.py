@@ -1,6 +1,8 @@
 """The server's runs: at most ``max_runs`` running and ``max_queue`` waiting, each run's folder
 written as it goes (:mod:`pivot_vlm.server.store`), events for live viewers, cancellation,
-a graceful drain on shutdown, and recovery after a restart.
+a graceful drain on shutdown, and recovery after a restart. With worker processes
+(:mod:`pivot_vlm.server.workers`), a run of the simulator executes in one of them and
+everything else here stays as it is.
 
 Memory does not grow with the runs served: a finished run keeps only its summary (its image
 and events are dropped; the events are read back from ``events.jsonl``), and at most ``keep``

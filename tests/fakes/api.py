@@ -4,6 +4,7 @@ background thread of the test process (:func:`running`) or as its own process
 
 from __future__ import annotations
 
+import atexit
 import base64
 import io
 import os
@@ -137,11 +138,24 @@ class Process:
         return self.proc.returncode, err
 
 
+_STARTED: list[subprocess.Popen[str]] = []
+
+
+@atexit.register
+def _kill_leftovers() -> None:
+    """A test that failed before stopping its server leaves no process behind the session."""
+    for proc in _STARTED:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
 def start_process(
     data: Path, *args: str, env: dict[str, str] | None = None, timeout_s: float = 30.0
 ) -> Process:
     """``python -m pivot_vlm serve --no-demo --port 0 --data DATA ARGS`` in its own process;
-    returns once it says it is serving."""
+    returns once it says it is serving. Whatever the test does, it is gone when the session
+    ends."""
     base = {k: v for k, v in os.environ.items() if k not in HIDDEN_ENV}
     base["PIVOT_CACHE"] = str(data.parent / "cache.sqlite")
     proc = subprocess.Popen(
@@ -150,6 +164,7 @@ def start_process(
         env={**base, **(env or {})}, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
         text=True,
     )  # fmt: skip
+    _STARTED.append(proc)
     assert proc.stderr is not None
     line = _readline(proc, timeout_s)
     if "serving on" not in line:

@@ -1,21 +1,19 @@
-"""Runs in worker processes (``PIVOT_SERVE_WORKERS``): the same answers, events and folders as
-runs in the server process, cancellation and SIGTERM with traces written, no process left
-behind when the server is killed."""
+"""Runs in worker processes (``--workers``, or ``PIVOT_SERVE_WORKERS``): the same answers,
+events and folders as runs in the server process, cancellation and SIGTERM with traces
+written, no process left behind when the server is killed."""
 
 from __future__ import annotations
 
 import json
-import os
 import signal
 import time
 from pathlib import Path
 
 import httpx
-import pytest
 
 from fakes.api import FINAL, Process, body, start_process, wait_calls, wait_status
-from pivot_vlm.errors import ConfigError
-from pivot_vlm.server.workers import WORKERS_ENV, workers_from_env
+from fakes.cli import cli
+from pivot_vlm.server.workers import WORKERS_ENV
 
 SLOW = {"iterations": 80, "parallel": 1, "samples": 6}
 TWO = {WORKERS_ENV: "2"}
@@ -110,13 +108,13 @@ def test_killing_the_server_leaves_no_worker_behind(tmp_path: Path) -> None:
     assert status["status"] not in FINAL  # closed as interrupted by the next server
 
 
-def test_the_worker_count_comes_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.delenv(WORKERS_ENV, raising=False)
-    assert workers_from_env() == 0
-    monkeypatch.setenv(WORKERS_ENV, "3")
-    assert workers_from_env() == 3
-    for bad in ("-1", "two", "65"):
-        monkeypatch.setenv(WORKERS_ENV, bad)
-        with pytest.raises(ConfigError, match=WORKERS_ENV):
-            workers_from_env()
-    assert os.environ[WORKERS_ENV] == "65"
+def test_the_worker_count_is_a_flag_or_the_environment(tmp_path: Path) -> None:
+    for args, env, says in (
+        (["--workers", "-1"], {}, "--workers must be at least 0, got -1"),
+        (["--workers", "65"], {}, "--workers must be at most 64, got 65"),
+        ([], {WORKERS_ENV: "two"}, "PIVOT_SERVE_WORKERS"),
+    ):
+        result = cli("serve", "--no-demo", "--data", str(tmp_path), *args, env=env)
+        assert result.returncode == 2, (args, env)
+        lines = result.stderr.strip().splitlines()
+        assert len(lines) == 1 and says in lines[0], result.stderr

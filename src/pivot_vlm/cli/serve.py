@@ -75,6 +75,15 @@ def serve_cmd(
         ),
     ] = None,  # fmt: skip
     demo: Annotated[bool, typer.Option("--demo/--no-demo", help="Serve the web demo at /.")] = True,
+    workers: Annotated[
+        int,
+        typer.Option(
+            "--workers",
+            envvar="PIVOT_SERVE_WORKERS",
+            help="Worker processes for runs of the simulated VLM, so a server uses more than "
+            "one core (0: every run in the server process).",
+        ),
+    ] = 0,
     *,
     provider: ProviderFlags,
 ) -> None:
@@ -83,6 +92,7 @@ def serve_cmd(
         try:
             from pivot_vlm.server.app import ServeSettings, create_app
             from pivot_vlm.server.serving import listen, make_server
+            from pivot_vlm.server.workers import MAX_WORKERS
         except ImportError:
             raise ConfigError(
                 "serving needs the serve extra: pip install 'pivot-vlm[serve]'"
@@ -98,9 +108,12 @@ def serve_cmd(
             )
         for flag, value, low in (("--port", port, 0), ("--max-runs", max_runs, 1),
                                  ("--max-queue", max_queue, 0), ("--max-upload", max_upload, 1),
-                                 ("--concurrency", concurrency, 1)):  # fmt: skip
+                                 ("--concurrency", concurrency, 1),
+                                 ("--workers", workers, 0)):  # fmt: skip
             if value < low:
                 raise ConfigError(f"{flag} must be at least {low}, got {value}")
+        if workers > MAX_WORKERS:
+            raise ConfigError(f"--workers must be at most {MAX_WORKERS}, got {workers}")
         if port > 65535:
             raise ConfigError(f"--port must be at most 65535, got {port}")
         if not 0 <= grace <= 3600:
@@ -109,7 +122,7 @@ def serve_cmd(
             data=Path(data), vlm=vlm, allow_vlm=tuple(allow_vlm or ()), token=token,
             max_runs=max_runs, max_queue=max_queue, max_upload=max_upload * 1024 * 1024,
             grace_s=grace, provider=provider.options(concurrency), max_cost=max_cost,
-            sim_latency=sim_latency, cors=tuple(cors or ()), demo=demo,
+            sim_latency=sim_latency, cors=tuple(cors or ()), demo=demo, workers=workers,
         )  # fmt: skip
         sock = listen(host, port)
         try:

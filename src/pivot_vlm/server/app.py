@@ -32,7 +32,7 @@ from pivot_vlm.server.runs import Run, RunManager
 from pivot_vlm.server.store import RUN_ID, ensure_report, live_report
 from pivot_vlm.server.uploads import field_name, read_run_request
 from pivot_vlm.server.vlms import VLMPool
-from pivot_vlm.server.workers import WorkerPool, workers_from_env
+from pivot_vlm.server.workers import WorkerPool
 from pivot_vlm.trace.folder import probe_writable
 from pivot_vlm.vlm.spec import ProviderOptions
 
@@ -58,8 +58,8 @@ class ServeSettings:
     cors: tuple[str, ...] = ()
     demo: bool = True
     # worker processes for the runs of a per-run VLM (the simulator); 0: every run in the
-    # server process. Default: PIVOT_SERVE_WORKERS (0 when unset)
-    workers: int = field(default_factory=lambda: workers_from_env())
+    # server process (``pivot-vlm serve --workers``)
+    workers: int = 0
 
     @property
     def allowed(self) -> tuple[str, ...]:

@@ -27,22 +27,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pivot_vlm.errors import ConfigError, PivotError, one_line
+from pivot_vlm.errors import PivotError, one_line
 from pivot_vlm.trace.records import CallRecord
 
 _HEAD = struct.Struct("!I")
-WORKERS_ENV = "PIVOT_SERVE_WORKERS"
+WORKERS_ENV = "PIVOT_SERVE_WORKERS"  # what ``pivot-vlm serve --workers`` defaults to
+MAX_WORKERS = 64
 CANCEL_WAIT_S = 60.0  # how long a cancelled run's worker gets to write its trace
-
-
-def workers_from_env() -> int:
-    """The worker processes ``PIVOT_SERVE_WORKERS`` asks for (0 when unset)."""
-    text = os.environ.get(WORKERS_ENV, "").strip()
-    if not text:
-        return 0
-    if not text.isdigit() or not 0 <= int(text) <= 64:
-        raise ConfigError(f"{WORKERS_ENV} must be a number of processes from 0 to 64, got {text!r}")
-    return int(text)
 
 
 def _frame(message: Any) -> bytes:

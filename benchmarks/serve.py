@@ -34,6 +34,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import httpx
@@ -326,24 +327,23 @@ def tree_pids(pid: int) -> list[int]:
     return [pid, *(int(k) for k in kids)]
 
 
-def tree_cpu_s(pid: int) -> float:
+def _tree_sum(pid: int, measure: Callable[[int], float]) -> float:
+    """``measure`` summed over ``pid`` and its children (one that is gone counts 0)."""
     total = 0.0
     for p in tree_pids(pid):
         try:
-            total += cpu_s(p)
+            total += measure(p)
         except OSError:
             pass
     return total
+
+
+def tree_cpu_s(pid: int) -> float:
+    return _tree_sum(pid, cpu_s)
 
 
 def tree_rss_mib(pid: int) -> float:
-    total = 0.0
-    for p in tree_pids(pid):
-        try:
-            total += rss_mib(p)
-        except OSError:
-            pass
-    return total
+    return _tree_sum(pid, rss_mib)
 
 
 def part_b(

@@ -14,13 +14,12 @@ time. :mod:`pivot_vlm.trace.reading` reads one back.
 
 from __future__ import annotations
 
-import contextlib
 import io
 import json
-import os
 import shutil
 import threading
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import IO, Any
@@ -28,8 +27,6 @@ from typing import IO, Any
 from PIL import Image
 
 from pivot_vlm.trace.call import CallRecord, image_suffix
-from pivot_vlm.trace.jsontext import dumps_indented
-from pivot_vlm.trace.png import save_png
 from pivot_vlm.trace.reading import load_trace
 from pivot_vlm.trace.schema import CALL_LISTS, SCHEMA
 from pivot_vlm.trace.spool import CallChain, CallList, CallSequence, Spool, write_error
@@ -219,8 +216,8 @@ class Trace:
                     elif r.image_file is not None and moved:
                         assert spooled is not None
                         shutil.copyfile(spooled / r.image_file, out / r.image_file)
-            for job in jobs:
-                _save_png(job)
+            with ThreadPoolExecutor(max_workers=2) as pool:  # zlib releases the GIL
+                list(pool.map(_save_png, jobs))
         except OSError as exc:
             raise write_error(out, exc) from None
         path = self.write_json(out)
@@ -237,9 +234,8 @@ class Trace:
         tmp = path.with_suffix(".json.tmp")
         with self._guard():
             try:
-                with _preallocated(tmp, self.__dict__.get("_json_size", 0)) as out:
+                with tmp.open("wb") as out:
                     _dump_trace(self._head(), out, compact=compact)
-                    self.__dict__["_json_size"] = out.tell()
                 tmp.replace(path)
             except OSError as exc:
                 raise write_error(folder, exc) from None
@@ -253,11 +249,12 @@ def _is_call_list(key: str, value: Any) -> bool:
 def _dump_trace(head: Mapping[str, Any], out: IO[bytes], *, compact: bool) -> None:
     """``json.dumps(head, indent=None if compact else 1)``, written piece by piece: each call
     list one record at a time, a :class:`CallList` in compact form by copying its text."""
+    indent = None if compact else 1
     comma, line = (", ", "") if compact else (",", "\n ")
 
     def dump(value: Any, pad: str) -> bytes:
-        text = json.dumps(value) if compact else dumps_indented(value, pad)
-        return text.encode("ascii")
+        text = json.dumps(value, indent=indent)
+        return (text if compact else text.replace("\n", pad)).encode("ascii")
 
     out.write(b"{")
     for n, (key, value) in enumerate(head.items()):
@@ -279,31 +276,8 @@ def _dump_trace(head: Mapping[str, Any], out: IO[bytes], *, compact: bool) -> No
     out.write(b"}" if compact else b"\n}")
 
 
-@contextlib.contextmanager
-def _preallocated(path: Path, expect: int) -> Iterator[IO[bytes]]:
-    """``path`` opened to be written anew, its blocks allocated for about ``expect`` bytes
-    first where the system can (the file is cut to what was written when it closes).
-
-    ext4 flushes a file's not yet allocated blocks to disk when it is renamed over another
-    file (so an old file replaced after a crash is not left empty), which costs more CPU
-    than writing the file; blocks allocated beforehand are not flushed."""
-    out = path.open("wb")
-    try:
-        if expect and _fallocate is not None:
-            with contextlib.suppress(OSError):
-                _fallocate(out.fileno(), 0, expect + (expect >> 3) + 4096)
-        yield out
-        out.flush()
-        out.truncate()
-    finally:
-        out.close()
-
-
-_fallocate = getattr(os, "posix_fallocate", None)
-
-
 def _save_png(job: tuple[Image.Image | bytes, Path]) -> None:
     image, path = job
     if isinstance(image, bytes):
         image = Image.open(io.BytesIO(image))
-    save_png(image, path)
+    image.save(path, compress_level=1)

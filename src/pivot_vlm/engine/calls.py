@@ -117,12 +117,12 @@ async def query(
     parse; a failed call selects nothing."""
     if view is None:
         base, scale, drawn = ctx.work, ctx.scale, [m.scaled(ctx.scale) for m in marks]
+        box, source = None, None
     else:
         base, scale, drawn = view.crop(ctx.image), view.scale, view.place(marks)
+        box, source = view.box, ctx.image.size
     annotated = render_marks(base, drawn, ctx.config.style)
     enc = encode_image(annotated, format=ctx.config.image_format)
-    box = None if view is None else view.box
-    source = None if view is None else ctx.image.size
     part = ImagePart(
         enc.data, enc.mime, enc.width, enc.height, scale, tuple(marks), view=box, source_size=source
     )

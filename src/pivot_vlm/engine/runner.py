@@ -77,10 +77,9 @@ async def arun(
     radius = config.marks_radius(img.size)
     if out_dir is not None:
         check_writable(Path(out_dir))
-    work, scale = downscale(img, sent_side(config.max_side, vlm))
-    shown = context_parts(
-        context, max_side=sent_side(config.max_side, vlm), image_format=config.image_format
-    )
+    side = sent_side(config.max_side, vlm)
+    work, scale = downscale(img, side)
+    shown = context_parts(context, max_side=side, image_format=config.image_format)
     if space is None:
         space = ImagePoint(w, h)
     elif isinstance(space, type) or (callable(space) and not isinstance(space, ActionSpace)):
@@ -246,9 +245,9 @@ async def _run_instance(
     try:
         done, stop = await _iterate(ctx, index, opt)
     finally:  # also on failure: no instance waits for this one to agree
+        answer = instance_answer(opt, cfg.answer)
         if ctx.agree is not None:
-            ctx.agree.leave(index, instance_answer(opt, cfg.answer))
-    answer = instance_answer(opt, cfg.answer)
+            ctx.agree.leave(index, answer)
     return InstanceResult(index, answer, done, stop, tuple(opt.votes))
 
 
@@ -268,13 +267,14 @@ async def _iterate(ctx: RunContext, index: int, opt: PivotOptimizer) -> tuple[in
             ctx, index, it, cand.marks, cand.actions, cfg.top_k, cand.shortfall, view
         )
         step = opt.tell(ranked)
+        answer = instance_answer(opt, cfg.answer)
         record = replace(
             record,
             selected=step.selected,
             kept=step.kept,
             distribution=None if step.distribution is None else step.distribution.to_dict(),
             best=_as_tuple(opt.best),
-            answer=_as_tuple(instance_answer(opt, cfg.answer)),
+            answer=_as_tuple(answer),
         )
         record_call(ctx, record, ctx.trace.iterations)
         if ctx.fatal is not None:
@@ -284,7 +284,7 @@ async def _iterate(ctx: RunContext, index: int, opt: PivotOptimizer) -> tuple[in
             stop = "converged"
             break
         if ctx.agree is not None and it < cfg.iterations - 1:
-            if await ctx.agree.report(index, it, instance_answer(opt, cfg.answer)):
+            if await ctx.agree.report(index, it, answer):
                 stop = "agreed"
                 break
     return done, stop

@@ -204,12 +204,12 @@ class SimVLM:
         self.fail = fail
         self.name = f"sim:{prof.name}"
         self.calls = 0
-        self._bias: dict[tuple[int, str, float, float], np.ndarray] = {}
+        self._bias: dict[float, np.ndarray] = {}  # by image width
 
     def bias_px(self, width: float) -> np.ndarray:
         """This example's persistent offset in pixels for an image ``width`` wide (worked out
         once per judge and width: a pure function of them, the seed and the profile)."""
-        key = (self.seed, self.judge.key, self.profile.bias, float(width))
+        key = float(width)  # the seed, judge and profile are fixed for this simulator
         found = self._bias.get(key)
         if found is None:
             rng = _rng(self.seed, b"bias", self.judge.key.encode())

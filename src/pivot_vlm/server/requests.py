@@ -96,7 +96,6 @@ class RunPlan:
 
     instruction: str
     image: Image.Image
-    image_bytes: bytes
     space: ActionSpace
     config: PivotConfig
     vlm: str
@@ -176,7 +175,7 @@ def plan(
             "truth",
         )  # fmt: skip
     return RunPlan(
-        instruction, image, image_bytes, space, config, vlm, truth, judge,
+        instruction, image, space, config, vlm, truth, judge,
         req.model_dump(mode="json", exclude={"image"}) | {"vlm": vlm},
     )  # fmt: skip
 

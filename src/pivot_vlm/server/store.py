@@ -57,16 +57,6 @@ def write_status(folder: Path, summary: dict[str, Any]) -> bool:
     return True
 
 
-def append_event(folder: Path, event: dict[str, Any]) -> bool:
-    """One line added to ``events.jsonl``; False if the disk refused it."""
-    try:
-        with (folder / "events.jsonl").open("a", encoding="utf-8") as f:
-            f.write(json.dumps(event, separators=(",", ":")) + "\n")
-    except OSError:
-        return False
-    return True
-
-
 class EventLog:
     """A running run's ``events.jsonl``, held open while it runs: each event one line,
     flushed as it comes; ``write`` says False once the disk has refused one."""
@@ -155,9 +145,9 @@ def close_interrupted(folder: Path, status: dict[str, Any]) -> dict[str, Any]:
                 mark_trace(folder, "interrupted")
             else:
                 write_report(folder)
-    append_event(
-        folder, {"type": "interrupted", **{k: v for k, v in status.items() if k != "status"}}
-    )
+    log = EventLog(folder)
+    log.write({"type": "interrupted", **{k: v for k, v in status.items() if k != "status"}})
+    log.close()
     write_status(folder, status)
     return status
 

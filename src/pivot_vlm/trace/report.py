@@ -142,7 +142,8 @@ def _page(
 ) -> Iterator[str]:
     """The page's parts, to be joined by newlines: ``trace`` gives the top-level fields,
     ``counts`` the calls per list, and ``calls()`` the calls themselves, read once."""
-    compact = sum(counts.get(k, 0) for k in CALL_LISTS) > embed_limit
+    calls_n = sum(counts.get(k, 0) for k in CALL_LISTS)
+    compact = calls_n > embed_limit
     vlm = as_map(trace.get("vlm"))
     title = f"PIVOT — {as_text(trace.get('instruction'))}"
     yield from (
@@ -156,7 +157,7 @@ def _page(
         _header(trace, vlm),
     )
     if trace.get("error"):
-        yield _failure(trace, folder, sum(counts.get(k, 0) for k in CALL_LISTS))
+        yield _failure(trace, folder, calls_n)
     yield _summary(trace)
     if trace.get("answer") is not None:
         yield _answer(trace, folder)

@@ -55,9 +55,9 @@ class Source:
 
     @classmethod
     def from_image(cls, image: Image.Image, name: str) -> Source:
-        buf = io.BytesIO()
-        image.convert("RGB").save(buf, format="PNG")
-        return cls(buf.getvalue(), image.convert("RGB"), name)
+        rgb, buf = image.convert("RGB"), io.BytesIO()
+        rgb.save(buf, format="PNG")
+        return cls(buf.getvalue(), rgb, name)
 
 
 @dataclass(frozen=True)

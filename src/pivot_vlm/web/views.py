@@ -91,7 +91,7 @@ def truth_text(truth: Truth | None) -> str:
 
 def with_truth(image: Image.Image, truth: Truth | None) -> Image.Image:
     """A copy of ``image`` with ``truth`` outlined in yellow (the report's colour)."""
-    return draw_truth(image.convert("RGB").copy(), truth)
+    return draw_truth(image.convert("RGB"), truth)  # convert gives a new image
 
 
 # -- the iterations -------------------------------------------------------------------------

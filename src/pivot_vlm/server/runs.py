@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pivot_vlm.engine.runner import arun
 from pivot_vlm.errors import PivotError, one_line
 from pivot_vlm.judges import outcome
 from pivot_vlm.server.errors import APIError
@@ -39,7 +38,7 @@ from pivot_vlm.server.store import (
     write_status,
 )
 from pivot_vlm.server.vlms import VLMPool
-from pivot_vlm.server.workers import WorkerPool, call_event
+from pivot_vlm.server.workers import WorkerPool, run_plan
 from pivot_vlm.usage import Usage
 
 PING_S = 15.0  # an idle event stream sends a comment this often, so proxies keep it open
@@ -367,17 +366,10 @@ class RunManager:
 
         if self.workers is not None and self.workers.takes(plan.vlm):
             got = await self.workers.execute(run.id, plan, run.folder, run.report, on_event)
-            action, pixel, usage, wall = got["action"], got["pixel"], got["usage"], got["wall_s"]
         else:
             vlm = self.pool.get(plan.vlm, plan.judge, plan.config.seed)
-            result = await arun(
-                plan.image, plan.instruction, vlm, plan.space, plan.config, out_dir=run.folder,
-                on_call=lambda r: on_event(call_event(run.id, r), r.usage),
-                ground_truth=plan.truth, live_trace=True, report=run.report,
-            )  # fmt: skip
-            action = [float(v) for v in result.action]
-            pixel = (float(result.pixel[0]), float(result.pixel[1]))
-            usage, wall = result.usage, result.wall_s
+            got = await run_plan(run.id, plan, vlm, run.folder, run.report, on_event)
+        action, pixel, usage, wall = got["action"], got["pixel"], got["usage"], got["wall_s"]
         run.answer = {"action": action, "pixel": list(pixel)}
         run.usage = usage.to_dict()
         run.wall_s = round(wall, 6)

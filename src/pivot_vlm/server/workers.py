@@ -193,6 +193,32 @@ def call_event(run_id: str, r: CallRecord) -> dict[str, Any]:
 # --- the worker process -------------------------------------------------------------------------
 
 
+async def run_plan(
+    run_id: str,
+    plan: Any,
+    vlm: Any,
+    folder: Path,
+    report: bool,
+    on_event: Callable[[dict[str, Any], Any], None],
+) -> dict[str, Any]:
+    """Run ``plan`` with ``vlm`` into ``folder`` as every server run is made, in the server's
+    process or a worker's: ``on_event(event, usage)`` after each call; returns its action,
+    pixel, usage and wall time."""
+    from pivot_vlm.engine.runner import arun
+
+    result = await arun(
+        plan.image, plan.instruction, vlm, plan.space, plan.config, out_dir=folder,
+        on_call=lambda r: on_event(call_event(run_id, r), r.usage),
+        ground_truth=plan.truth, live_trace=True, report=report,
+    )  # fmt: skip
+    return {
+        "action": [float(v) for v in result.action],
+        "pixel": (float(result.pixel[0]), float(result.pixel[1])),
+        "usage": result.usage,
+        "wall_s": result.wall_s,
+    }
+
+
 async def _run(
     run_id: str,
     plan: Any,
@@ -201,27 +227,15 @@ async def _run(
     sim_latency: float | None,
     send: Callable[[Any], None],
 ) -> None:
-    from pivot_vlm.engine.runner import arun
     from pivot_vlm.vlm.spec import make_vlm
 
-    def on_call(record: Any) -> None:
-        send(("call", run_id, call_event(run_id, record), record.usage))
+    def on_event(event: dict[str, Any], usage: Any) -> None:
+        send(("call", run_id, event, usage))
 
     try:
         vlm = make_vlm(plan.vlm, judge=plan.judge, seed=plan.config.seed, latency_s=sim_latency)
-        result = await arun(
-            plan.image, plan.instruction, vlm, plan.space, plan.config, out_dir=Path(folder),
-            on_call=on_call, ground_truth=plan.truth, live_trace=True, report=report,
-        )  # fmt: skip
-        outcome: tuple[str, Any] = (
-            "done",
-            {
-                "action": [float(v) for v in result.action],
-                "pixel": (float(result.pixel[0]), float(result.pixel[1])),
-                "usage": result.usage,
-                "wall_s": result.wall_s,
-            },
-        )
+        got = await run_plan(run_id, plan, vlm, Path(folder), report, on_event)
+        outcome: tuple[str, Any] = ("done", got)
     except asyncio.CancelledError:
         outcome = ("cancelled", None)
     except PivotError as exc:

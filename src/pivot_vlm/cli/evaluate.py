@@ -42,6 +42,7 @@ from pivot_vlm.evaluation.run import SpecSource, aevaluate, check_resume, check_
 from pivot_vlm.evaluation.settings import AXES, DEFAULTS, EvalSettings, expand_grid, parse_axis
 from pivot_vlm.evaluation.store import ResultStore
 from pivot_vlm.trace.folder import hold_folder
+from pivot_vlm.vlm.spec import is_simulated
 
 
 @provider_flags
@@ -212,7 +213,7 @@ def _run(
             _check_same_run(store, label, spec, resume)
             store.set_meta("dataset", label)
             store.set_meta("kind", kind)
-            store.set_meta("vlm", {"spec": spec, "simulated": _simulated(spec)})
+            store.set_meta("vlm", {"spec": spec, "simulated": is_simulated(spec)})
             store.set_meta("seeds", sorted(set(store.get_meta("seeds") or []) | set(seeds)))
             run_executor = None
             if executor == "ray":
@@ -224,7 +225,7 @@ def _run(
                     if source is None
                     else RayExecutor(source.spec, source.provider, source.sim_latency)
                 )
-            if _simulated(spec):
+            if is_simulated(spec):
                 err.print(f"evaluating with {spec} — SIMULATED, not a real model", markup=False)
             progress = asyncio.run(
                 _with_progress(
@@ -383,7 +384,3 @@ def _check_same_run(store: ResultStore, dataset: str, spec: str, resume: bool) -
     old = store.get_meta("dataset")
     if old is not None and old != dataset:
         raise ConfigError(f"--resume on {dataset}, but this evaluation is of {old}")
-
-
-def _simulated(spec: str) -> bool:
-    return spec.strip().split(":", 1)[0] == "sim"

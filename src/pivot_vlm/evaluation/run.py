@@ -27,7 +27,7 @@ from pivot_vlm.judges import Judge
 from pivot_vlm.spaces import ActionSpace, PixelSpace
 from pivot_vlm.vlm.base import VLM, Usage, aclose
 from pivot_vlm.vlm.simulated import check_point_format
-from pivot_vlm.vlm.spec import ProviderOptions, make_vlm
+from pivot_vlm.vlm.spec import ProviderOptions, is_simulated, make_vlm
 
 # Stop when this many results in a row had no answer from the model at all, before any
 # did: a bad key, an unknown model or an unreachable server would fail every example.
@@ -57,7 +57,7 @@ class SpecSource:
 
     @property
     def simulated(self) -> bool:
-        return self.spec.strip().split(":", 1)[0] == "sim"
+        return is_simulated(self.spec)
 
     def for_example(self, example: Example, seed: int, judge: Judge) -> VLM:
         if self.simulated:

@@ -168,7 +168,7 @@ def plan(
     _fits(config, instruction, image.size)
     space = _space(req.space, image.size)
     truth, judge = _truth(req.truth, image.size)
-    if vlm.split(":", 1)[0] == "sim" and judge is None:
+    if kind == "sim" and judge is None:
         raise APIError(
             422, "no_truth",
             "the simulated VLM answers from a ground truth: give truth.box or truth.point",

@@ -8,7 +8,7 @@ from pivot_vlm.judges import Judge
 from pivot_vlm.vlm.base import VLM, aclose
 from pivot_vlm.vlm.cache import CompletionCache
 from pivot_vlm.vlm.reliable import RateLimiter
-from pivot_vlm.vlm.spec import ProviderOptions, make_vlm
+from pivot_vlm.vlm.spec import ProviderOptions, is_simulated, make_vlm
 
 
 class VLMPool:
@@ -23,9 +23,9 @@ class VLMPool:
 
     def get(self, spec: str, judge: Judge | None, seed: int) -> VLM:
         """The VLM for one run of ``spec`` (``judge``: the run's truth, for the simulator)."""
-        kind = spec.split(":", 1)[0]
-        if kind == "sim":
+        if is_simulated(spec):
             return make_vlm(spec, judge=judge, seed=seed, latency_s=self.sim_latency)
+        kind = spec.split(":", 1)[0]
         if spec not in self._shared:
             p = self.provider
             limiter = self._limiters.setdefault(kind, RateLimiter(p.max_concurrent, p.per_minute))
@@ -34,7 +34,7 @@ class VLMPool:
 
     def check(self, spec: str) -> None:
         """Fail now (ConfigError) if ``spec`` cannot be made, e.g. a provider's key is unset."""
-        if spec.split(":", 1)[0] != "sim":
+        if not is_simulated(spec):
             self.get(spec, None, 0)
 
     async def aclose(self) -> None:

@@ -29,6 +29,7 @@ from typing import Any
 
 from pivot_vlm.errors import PivotError, one_line
 from pivot_vlm.trace.records import CallRecord
+from pivot_vlm.vlm.spec import is_simulated, make_vlm
 
 _HEAD = struct.Struct("!I")
 WORKERS_ENV = "PIVOT_SERVE_WORKERS"  # what ``pivot-vlm serve --workers`` defaults to
@@ -100,7 +101,7 @@ class WorkerPool:
             self._workers.append(worker)
 
     def takes(self, spec: str) -> bool:
-        return spec.split(":", 1)[0] == "sim" and any(w.alive for w in self._workers)
+        return is_simulated(spec) and any(w.alive for w in self._workers)
 
     async def execute(
         self, run_id: str, plan: Any, folder: Path, report: bool, on_event: EventSink
@@ -227,8 +228,6 @@ async def _run(
     sim_latency: float | None,
     send: Callable[[Any], None],
 ) -> None:
-    from pivot_vlm.vlm.spec import make_vlm
-
     def on_event(event: dict[str, Any], usage: Any) -> None:
         send(("call", run_id, event, usage))
 

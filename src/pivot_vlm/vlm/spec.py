@@ -68,6 +68,11 @@ class ProviderOptions:
         return f"ProviderOptions({', '.join(f'{k}={v!r}' for k, v in shown.items())})"
 
 
+def is_simulated(spec: str | None) -> bool:
+    """Whether ``spec`` names the simulated VLM (``sim`` or ``sim:PROFILE``)."""
+    return bool(spec) and str(spec).strip().split(":", 1)[0] == "sim"
+
+
 def make_vlm(
     spec: str,
     *,

@@ -29,6 +29,7 @@ from typing import Any
 from pivot_vlm.server.app import ServeSettings
 from pivot_vlm.server.errors import APIError
 from pivot_vlm.server.runs import Run, RunManager
+from pivot_vlm.vlm.spec import is_simulated
 from pivot_vlm.web import views
 from pivot_vlm.web.follow import Follower
 from pivot_vlm.web.plans import (
@@ -38,7 +39,6 @@ from pivot_vlm.web.plans import (
     Form,
     Source,
     example,
-    is_simulated,
     make_plan,
     vlm_choices,
 )

@@ -88,10 +88,6 @@ def example(name: str) -> Picked:
 EXAMPLE_NAMES = tuple(EXAMPLES)
 
 
-def is_simulated(spec: str | None) -> bool:
-    return bool(spec) and str(spec).strip().split(":", 1)[0] == "sim"
-
-
 def vlm_choices(settings: ServeSettings) -> tuple[list[str], bool]:
     """The VLM specs the page lists (the server's default first, then each allowed spec
     without wildcards, then the simulator's profiles if allowed) and whether the list is

@@ -8,7 +8,6 @@ from __future__ import annotations
 import asyncio
 import base64
 import logging
-import socket
 import sqlite3
 from contextlib import closing
 from pathlib import Path
@@ -18,7 +17,7 @@ from urllib.parse import parse_qs, urlsplit
 import pytest
 
 from fakes.cli import cli, one_line_error
-from fakes.servers import Reply, serve
+from fakes.servers import Reply, free_port, serve
 from pivot_vlm.errors import VLMAuthError, VLMConnectionError
 from pivot_vlm.vlm.base import Message, TextPart
 
@@ -89,12 +88,6 @@ def _complete(vlm: Any) -> Any:
     return asyncio.run(go())
 
 
-def _free_port() -> int:
-    with socket.socket() as s:  # a port nothing listens on
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @pytest.mark.parametrize("name", KEYS)
 def test_the_request_carries_the_url_credentials(
     name: str, caplog: pytest.LogCaptureFixture
@@ -133,7 +126,7 @@ def test_errors_never_show_the_url_credentials_or_the_key(
     text = str(info.value)
     assert "SECRET" not in text and "bad credentials" in text and "given" in text, text
     with pytest.raises(VLMConnectionError) as down:
-        _complete(_vlm(name, f"http://127.0.0.1:{_free_port()}"))
+        _complete(_vlm(name, f"http://127.0.0.1:{free_port()}"))
     assert "SECRET" not in str(down.value), down.value
     assert "SECRET" not in caplog.text
 
@@ -182,7 +175,7 @@ def test_no_secret_in_any_output_of_a_run(
         return Reply(200, _answer(name)) if outcome == "answers" else Reply(401, refused)
 
     with serve(reply) as srv:
-        where = srv.url if outcome != "unreachable" else f"http://127.0.0.1:{_free_port()}"
+        where = srv.url if outcome != "unreachable" else f"http://127.0.0.1:{free_port()}"
         base = where.replace("http://", f"http://user:{PASSWORD}@") + f"{path}?key={QUERY_KEY}"
         args = ["run", str(photo), "Point at the cup.", "--vlm", spec, "--base-url", base]
         args += ["--out", str(out), "--cache", str(cache), "-n", "1", "-e", "2"]

@@ -22,7 +22,8 @@ import httpx
 import numpy as np
 from PIL import Image
 
-from fakes.cli import HIDDEN_ENV
+from fakes.cli import environment
+from fakes.processes import finish
 from pivot_vlm.server.app import ServeSettings, create_app
 from pivot_vlm.server.runs import RunManager
 from pivot_vlm.server.serving import listen, make_server
@@ -130,12 +131,9 @@ class Process:
         return self.finish(timeout_s)
 
     def finish(self, timeout_s: float = 30.0) -> tuple[int, str]:
-        try:
-            _, err = self.proc.communicate(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            _, err = self.proc.communicate()
-        return self.proc.returncode, err
+        """(exit status, the rest of stderr) once it ends; killed after ``timeout_s``."""
+        code, _, err = finish(self.proc, timeout_s)
+        return code, err
 
 
 _STARTED: list[subprocess.Popen[str]] = []
@@ -156,12 +154,10 @@ def start_process(
     """``python -m pivot_vlm serve --no-demo --port 0 --data DATA ARGS`` in its own process;
     returns once it says it is serving. Whatever the test does, it is gone when the session
     ends."""
-    base = {k: v for k, v in os.environ.items() if k not in HIDDEN_ENV}
-    base["PIVOT_CACHE"] = str(data.parent / "cache.sqlite")
     proc = subprocess.Popen(
         [sys.executable, "-m", "pivot_vlm", "serve", "--no-demo", "--port", "0",
          "--data", str(data), *args],
-        env={**base, **(env or {})}, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        env=environment(data.parent, env), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
         text=True,
     )  # fmt: skip
     _STARTED.append(proc)

@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
@@ -19,7 +18,8 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
-from fakes.cli import HIDDEN_ENV
+from fakes.cli import environment
+from fakes.servers import free_port
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMEDRIVER = Path("/usr/bin/chromedriver")
@@ -104,20 +104,12 @@ def outside(urls: list[str], host: str = "127.0.0.1") -> list[str]:
     return out
 
 
-def free_port() -> int:
-    """A port nothing listens on now (the server started next binds it)."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @contextmanager
 def demo_server(data: Path, *args: str, ready_s: float = 120.0) -> Iterator[str]:
     """``pivot-vlm serve`` as a real process on 127.0.0.1 (its runs in ``data``), once its
     /healthz says the demo is ready; yields its base URL and stops it afterwards."""
     port = free_port()
-    env = {k: v for k, v in os.environ.items() if k not in HIDDEN_ENV}
-    env["PIVOT_CACHE"] = str(data / "cache.sqlite")
+    env = environment(data)
     log = (data / "server.log").open("w")
     proc = subprocess.Popen(
         [sys.executable, "-m", "pivot_vlm", "serve", "--data", str(data / "serve"),

@@ -32,7 +32,9 @@ HIDDEN_ENV = (
 )
 
 
-def _environment(cwd: Path, env: dict[str, str] | None) -> dict[str, str]:
+def environment(cwd: Path, env: dict[str, str] | None = None) -> dict[str, str]:
+    """A test's process environment: no provider configured, the completion cache in
+    ``cwd``, then ``env``."""
     full = {k: v for k, v in os.environ.items() if k not in HIDDEN_ENV}
     full["PIVOT_CACHE"] = str(cwd / "cache.sqlite")  # never the user's cache
     full.update(env or {})
@@ -53,7 +55,7 @@ def cli(
     saved_env, saved_cwd = dict(os.environ), os.getcwd()
     out, err = io.StringIO(), io.StringIO()
     os.environ.clear()
-    os.environ.update(_environment(cwd, env))
+    os.environ.update(environment(cwd, env))
     os.chdir(cwd)
     try:
         with redirect_stdout(out), redirect_stderr(err):
@@ -86,7 +88,7 @@ def cli_process(
         [*(command or (sys.executable, "-m", "pivot_vlm")), *args],
         capture_output=True,
         text=True,
-        env=_environment(cwd, env),
+        env=environment(cwd, env),
         cwd=cwd,
         timeout=120,
     )

@@ -3,23 +3,20 @@ one folder at once, signals, a process killed mid-run."""
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-from fakes.cli import HIDDEN_ENV
+from fakes.cli import environment
 
 
 def start(*args: str, cwd: Path) -> subprocess.Popen[str]:
     """``python -m pivot_vlm ARGS`` started in the background in ``cwd`` (no provider set)."""
-    env = {k: v for k, v in os.environ.items() if k not in HIDDEN_ENV}
-    env["PIVOT_CACHE"] = str(cwd / "cache.sqlite")
     return subprocess.Popen(
         [sys.executable, "-m", "pivot_vlm", *args],
         cwd=cwd,
-        env=env,
+        env=environment(cwd),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -138,3 +138,11 @@ def serve(script: Script) -> Iterator[FakeServer]:
         yield server
     finally:
         server.stop()
+
+
+def free_port() -> int:
+    """A port on 127.0.0.1 nothing listens on now (a server started next may bind it; a
+    client sent there finds nobody)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])

@@ -192,7 +192,8 @@ def make_agent(
     return PolicyAgent(world, vlm, config)
 
 
-def write_traces(decision: Decision, folder: Path) -> None:
-    """Each PIVOT run's trace of the step into ``folder`` (or ``folder/<role>``)."""
-    for role, trace in decision.traces.items():
+def write_traces(traces: Mapping[str, Trace], folder: Path) -> None:
+    """Each PIVOT run's trace of a step (a decision's, or a failed one's) into ``folder`` (or
+    ``folder/<role>``)."""
+    for role, trace in traces.items():
         trace.write(folder / role if role else folder)

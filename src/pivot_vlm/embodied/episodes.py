@@ -293,9 +293,7 @@ async def arun_episode(
                 )
             )  # fmt: skip
             if folder is not None:
-                for role, trace in exc.traces.items():
-                    where = folder / f"step_{step:03d}"
-                    trace.write(where / role if role else where)
+                write_traces(exc.traces, folder / f"step_{step:03d}")
             error = str(exc)
             continue
         calls += decision.calls
@@ -316,7 +314,7 @@ async def arun_episode(
         }
         records.append(_jsonable(record))
         if folder is not None:
-            write_traces(decision, folder / f"step_{step:03d}")
+            write_traces(decision.traces, folder / f"step_{step:03d}")
         if terminated:
             stop = "success"
             break

@@ -31,9 +31,9 @@ from pivot_vlm.cli.common import (
     resolve_spec,
 )
 from pivot_vlm.cli.providers import ProviderFlags, provider_flags
-from pivot_vlm.datasets import KINDS, Example, default_prompt, load_dataset
+from pivot_vlm.datasets import KINDS, Example, default_prompt
 from pivot_vlm.datasets.benchmark import bundled_examples
-from pivot_vlm.datasets.registry import sample_indices, select_indices
+from pivot_vlm.datasets.registry import load_counted, sample_indices, select_indices
 from pivot_vlm.errors import ConfigError
 from pivot_vlm.evaluation.findings import BENCHMARK_GRID
 from pivot_vlm.evaluation.outputs import STORE_NAME, write_outputs
@@ -363,13 +363,10 @@ def _dataset(
             items = list(select_indices(items, sample_indices(len(items), sample, seed)))
         items = items[:limit]
         return items, len(items)
-    total = sum(1 for _ in load_dataset(spec, split=split, limit=limit))
+    examples, total = load_counted(spec, split=split, limit=limit, sample=sample, seed=seed)
     if total == 0:
         raise ConfigError(f"dataset {spec} has no examples")
-    if sample is None:
-        return load_dataset(spec, split=split, limit=limit), total
-    indices = sample_indices(total, sample, seed)
-    return select_indices(load_dataset(spec, split=split), indices), len(indices)
+    return examples, total
 
 
 def _check_same_run(store: ResultStore, dataset: str, spec: str, resume: bool) -> None:

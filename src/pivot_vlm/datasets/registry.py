@@ -132,17 +132,36 @@ def load_dataset(
     instead, drawn with ``seed`` (:func:`sample_indices`; counting them reads the dataset's
     rows once, not its images), kept in the dataset's order.
     """
-    if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int) or limit < 0):
-        raise ConfigError(f"limit must be an integer >= 0, got {limit!r}")
     if sample is not None:
-        if limit is not None:
-            raise ConfigError(
-                "give limit (the first examples) or sample (a random subset), not both"
-            )
-        count = sum(1 for _ in _examples(spec, split))
-        return select_indices(_examples(spec, split), sample_indices(count, sample, seed))
+        return load_counted(spec, split=split, limit=limit, sample=sample, seed=seed)[0]
+    _check_limit(limit, sample)
     examples = _examples(spec, split)
     return examples if limit is None else itertools.islice(examples, limit)
+
+
+def load_counted(
+    spec: str,
+    *,
+    split: str | None = None,
+    limit: int | None = None,
+    sample: int | None = None,
+    seed: int = 0,
+) -> tuple[Iterator[Example], int]:
+    """:func:`load_dataset`'s examples and how many there are, counted in one pass over the
+    dataset's rows (its images unread): what a progress bar needs before the first."""
+    _check_limit(limit, sample)
+    if sample is None:
+        count = sum(1 for _ in itertools.islice(_examples(spec, split), limit))
+        return load_dataset(spec, split=split, limit=limit), count
+    indices = sample_indices(sum(1 for _ in _examples(spec, split)), sample, seed)
+    return select_indices(_examples(spec, split), indices), len(indices)
+
+
+def _check_limit(limit: int | None, sample: int | None) -> None:
+    if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int) or limit < 0):
+        raise ConfigError(f"limit must be an integer >= 0, got {limit!r}")
+    if sample is not None and limit is not None:
+        raise ConfigError("give limit (the first examples) or sample (a random subset), not both")
 
 
 def _examples(spec: str, split: str | None) -> Iterator[Example]:

@@ -12,7 +12,7 @@ from typing import IO, Any
 
 from pivot_vlm.errors import ConfigError
 
-__all__ = ["decoded_lines", "read_json"]
+__all__ = ["decoded_lines", "json_line", "read_json"]
 
 
 def decoded_lines(fp: IO[bytes], name: str | Path) -> Iterator[tuple[int, str]]:
@@ -29,6 +29,17 @@ def decoded_lines(fp: IO[bytes], name: str | Path) -> Iterator[tuple[int, str]]:
                 f"{exc.start + 1}); save the file as UTF-8"
             ) from None
         yield lineno, text.rstrip("\r\n")
+
+
+def json_line(text: str, where: str) -> Any:
+    """One JSON Lines row; bad JSON is a ConfigError naming ``where`` (``file:line``) and
+    the column."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{where}: bad JSON ({exc.msg} at column {exc.colno})") from None
+    except RecursionError:
+        raise ConfigError(f"{where}: bad JSON (nested too deeply)") from None
 
 
 def read_json(path: Path) -> Any:

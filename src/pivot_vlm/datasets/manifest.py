@@ -35,7 +35,7 @@ from pivot_vlm.datasets.example import (
     PointTarget,
     Target,
 )
-from pivot_vlm.datasets.files import decoded_lines
+from pivot_vlm.datasets.files import decoded_lines, json_line
 from pivot_vlm.errors import ConfigError, PivotError
 
 __all__ = ["read_manifest", "write_manifest"]
@@ -74,12 +74,7 @@ def read_manifest(path: str | os.PathLike[str], *, check_files: bool = True) -> 
 
 
 def _parse_row(text: str, where: str, base: Path, check_files: bool) -> Example:
-    try:
-        row = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ConfigError(f"{where}: bad JSON ({exc.msg} at column {exc.colno})") from None
-    except RecursionError:
-        raise ConfigError(f"{where}: bad JSON (nested too deeply)") from None
+    row = json_line(text, where)
     if not isinstance(row, dict):
         raise ConfigError(f"{where}: a row must be a JSON object, got {type(row).__name__}")
     unknown = sorted(set(row) - _FIELDS)

@@ -21,14 +21,13 @@ unseen relation types; the exact values are not documented, so they pass through
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from pivot_vlm.datasets.example import Example, MaskTarget
-from pivot_vlm.datasets.files import decoded_lines
+from pivot_vlm.datasets.files import decoded_lines, json_line
 from pivot_vlm.errors import ConfigError
 
 __all__ = ["MASK_THRESHOLD", "instruction_from_text", "load_where2place"]
@@ -66,13 +65,7 @@ def _examples(base: Path, qfile: Path) -> Iterator[Example]:
                 continue
             idx += 1
             where = f"{qfile}:{lineno}"
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError as exc:
-                raise ConfigError(f"{where}: bad JSON ({exc.msg} at column {exc.colno})") from None
-            except RecursionError:
-                raise ConfigError(f"{where}: bad JSON (nested too deeply)") from None
-            yield _example(row, idx, base, where)
+            yield _example(json_line(line, where), idx, base, where)
 
 
 def _example(row: Any, idx: int, base: Path, where: str) -> Example:

@@ -120,29 +120,24 @@ def run_ids(root: Path) -> list[str]:
     return sorted(names)
 
 
-def trace_totals(folder: Path) -> dict[str, Any]:
-    """What the trace of an unfinished run recorded: ``calls``, ``usage``, ``wall_s``."""
-    try:
-        trace = load_trace(folder)
-    except PivotError:
-        return {}
-    return {"calls": trace.get("calls"), "usage": trace.get("usage"), "wall_s": trace.get("wall_s")}
-
-
 def close_interrupted(folder: Path, status: dict[str, Any]) -> dict[str, Any]:
     """Mark the run in ``folder``, found unfinished after a restart, ``interrupted`` with what
     it had (calls, usage, wall time from its trace): its status, a final event, the trace's
     error and its report are written. Returns the new status."""
-    totals = trace_totals(folder)
+    try:
+        trace: dict[str, Any] | None = load_trace(folder)
+    except PivotError:  # none, or unreadable: the status says what it knew
+        trace = None
+    totals = {} if trace is None else {k: trace.get(k) for k in ("calls", "usage", "wall_s")}
     status = {**status, **{k: v for k, v in totals.items() if v is not None}}
     status["status"] = "interrupted"
     status["error"] = status.get("error") or INTERRUPTED
     planned = (status.get("progress") or {}).get("planned", 0)
     status["progress"] = {"calls": status.get("calls") or 0, "planned": planned}
-    if (folder / "trace.json").is_file():
+    if trace is not None:
         with contextlib.suppress(PivotError, OSError, ValueError):
-            if load_trace(folder).get("error") is None:
-                mark_trace(folder, "interrupted")
+            if trace.get("error") is None:
+                _set_error(folder, trace, "interrupted")
             else:
                 write_report(folder)
     log = EventLog(folder)
@@ -158,10 +153,13 @@ def mark_trace(folder: Path, error: str) -> None:
     if not (folder / "trace.json").is_file():
         return
     with contextlib.suppress(PivotError, OSError, ValueError):
-        trace = load_trace(folder)
-        trace["error"] = error
-        atomic_write(folder / "trace.json", json.dumps(trace, indent=1))
-        write_report(folder)
+        _set_error(folder, load_trace(folder), error)
+
+
+def _set_error(folder: Path, trace: dict[str, Any], error: str) -> None:
+    trace["error"] = error
+    atomic_write(folder / "trace.json", json.dumps(trace, indent=1))
+    write_report(folder)
 
 
 _report_lock = threading.Lock()  # two requests for a missing report write it once

@@ -123,13 +123,14 @@ def allowed(spec: str, patterns: tuple[str, ...]) -> bool:
 
 def plan(
     req: RunRequest,
-    image_bytes: bytes,
+    image: bytes | Image.Image,
     *,
     default_vlm: str | None,
     allow: tuple[str, ...],
     max_cost: float | None,
 ) -> RunPlan:
-    """``req`` checked and converted, or an APIError naming the field (nothing is called)."""
+    """``req`` checked and converted, or an APIError naming the field (nothing is called);
+    ``image`` is the upload's bytes, or an image already loaded (the demo's)."""
     instruction = req.instruction.strip()
     if not instruction:
         raise APIError(
@@ -160,10 +161,12 @@ def plan(
             400, "bad_prompt",
             f"prompt must be a built-in template: {', '.join(TEMPLATES)}", "config.prompt",
         )  # fmt: skip
-    try:
-        image = load_image(image_bytes)
-    except ImageError as exc:
-        raise APIError(422, "bad_image", str(exc).replace("<bytes>", "upload"), "image") from None
+    if isinstance(image, bytes):
+        try:
+            image = load_image(image)
+        except ImageError as exc:
+            msg = str(exc).replace("<bytes>", "upload")
+            raise APIError(422, "bad_image", msg, "image") from None
     config = _config(cfg, max_cost)
     _fits(config, instruction, image.size)
     space = _space(req.space, image.size)

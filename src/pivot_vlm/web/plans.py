@@ -4,7 +4,6 @@ offers, the bundled examples, and the request built from the form (checked by
 
 from __future__ import annotations
 
-import io
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,9 +33,8 @@ MAX_PARALLEL = LIMITS["parallel"][1]
 
 @dataclass(frozen=True)
 class Source:
-    """The image a run will use: its bytes (as uploaded, or an example's PNG), decoded once."""
+    """The image a run will use, decoded once (an upload, or an example's)."""
 
-    data: bytes
     image: Image.Image
     name: str
 
@@ -46,7 +44,7 @@ class Source:
             image = load_image(data)
         except ImageError as exc:
             raise APIError(422, "bad_image", str(exc).replace("<bytes>", name), "image") from None
-        return cls(data, image, name)
+        return cls(image, name)
 
     @classmethod
     def from_path(cls, path: str | Path) -> Source:
@@ -55,9 +53,7 @@ class Source:
 
     @classmethod
     def from_image(cls, image: Image.Image, name: str) -> Source:
-        rgb, buf = image.convert("RGB"), io.BytesIO()
-        rgb.save(buf, format="PNG")
-        return cls(buf.getvalue(), rgb, name)
+        return cls(image.convert("RGB"), name)
 
 
 @dataclass(frozen=True)
@@ -159,7 +155,7 @@ def make_plan(
             )
     return plan(
         form.request(truth),
-        source.data,
+        source.image,
         default_vlm=settings.vlm,
         allow=settings.allowed,
         max_cost=settings.max_cost,

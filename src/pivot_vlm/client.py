@@ -237,9 +237,14 @@ class _Base:
         self.timeout = httpx.Timeout(timeout)
         self.waiting = httpx.Timeout(timeout, read=None)  # a run takes as long as it takes
 
-    def _config(self, config: Mapping[str, Any]) -> tuple[Mapping[str, Any], dict[str, Any]]:
+    def _upload(
+        self, image: ImageInput, instruction: str, config: Mapping[str, Any]
+    ) -> dict[str, Any]:
+        """The multipart body of a run: the image and its request (``config``'s ``vlm``,
+        ``space`` and ``truth``, the rest the run's settings)."""
         own = {k: config[k] for k in ("vlm", "space", "truth") if k in config}
-        return own, {k: v for k, v in config.items() if k not in own}
+        settings = {k: v for k, v in config.items() if k not in own}
+        return _files(image, run_request(instruction, config=settings, **own))
 
 
 class Client(_Base):
@@ -272,20 +277,17 @@ class Client(_Base):
         "arrow" or {"type", "origin", "max_length"}), ``truth`` ({"point": [x, y]} or
         {"box": [...]}) and the run's settings (iterations, samples, init_samples, parallel,
         aggregate, top_k, seed, prompt, early_stop, max_calls)."""
-        own, settings = self._config(config)
-        req = run_request(instruction, config=settings, **own)
         response = self._call(
-            "POST", "/v1/runs", params={"wait": "true"}, files=_files(image, req),
+            "POST", "/v1/runs", params={"wait": "true"},
+            files=self._upload(image, instruction, config),
             timeout=self.waiting,
         )  # fmt: skip
         return RunResult.from_json(response.json())
 
     def submit(self, image: ImageInput, instruction: str, **config: Any) -> str:
         """Start a run (as :meth:`run` takes it) and return its id at once."""
-        own, settings = self._config(config)
-        req = run_request(instruction, config=settings, **own)
         response = self._call("POST", "/v1/runs", params={"wait": "false"},
-                              files=_files(image, req))  # fmt: skip
+                              files=self._upload(image, instruction, config))  # fmt: skip
         return str(response.json()["id"])
 
     def get(self, run_id: str) -> RunResult:
@@ -361,19 +363,16 @@ class AsyncClient(_Base):
         return response
 
     async def run(self, image: ImageInput, instruction: str, **config: Any) -> RunResult:
-        own, settings = self._config(config)
-        req = run_request(instruction, config=settings, **own)
         response = await self._call(
-            "POST", "/v1/runs", params={"wait": "true"}, files=_files(image, req),
+            "POST", "/v1/runs", params={"wait": "true"},
+            files=self._upload(image, instruction, config),
             timeout=self.waiting,
         )  # fmt: skip
         return RunResult.from_json(response.json())
 
     async def submit(self, image: ImageInput, instruction: str, **config: Any) -> str:
-        own, settings = self._config(config)
-        req = run_request(instruction, config=settings, **own)
         response = await self._call("POST", "/v1/runs", params={"wait": "false"},
-                                    files=_files(image, req))  # fmt: skip
+                                    files=self._upload(image, instruction, config))  # fmt: skip
         return str(response.json()["id"])
 
     async def get(self, run_id: str) -> RunResult:

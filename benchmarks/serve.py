@@ -273,7 +273,8 @@ async def library_load(
 
 
 def summarise(name: str, done: list[tuple[float, float]], seconds: float, ideal_run: float,
-              ideal_rate: float) -> None:  # fmt: skip
+              ideal_rate: float) -> tuple[float, float]:  # fmt: skip
+    """Print the load's rate and run times; returns (runs per second, p99 run time)."""
     in_window = sum(1 for end, _ in done if end <= seconds)
     rate = in_window / seconds
     durations = [d for _, d in done]
@@ -284,6 +285,7 @@ def summarise(name: str, done: list[tuple[float, float]], seconds: float, ideal_
         f"{statistics.median(durations):.3f} s, p99 {p99:.3f} s = {p99 / ideal_run:.2f} x the "
         f"ideal {ideal_run:g} s"
     )
+    return rate, p99
 
 
 def server_load(
@@ -301,9 +303,7 @@ def server_load(
     finally:
         stop_server(proc)
     name = f"server, {workers} worker processes" if workers else "server, no workers"
-    summarise(name, done, seconds, ideal_run, ideal_rate)
-    rate = sum(1 for end, _ in done if end <= seconds) / seconds
-    p99 = pct([d for _, d in done], 99)
+    rate, p99 = summarise(name, done, seconds, ideal_run, ideal_rate)
     per_run = cpu / max(1, len(done)) * 1e3
     print(f"      failed {failures}; the server{' and its workers' if workers else ''} used "
           f"{cpu:.1f} s of CPU = {per_run:.1f} ms a run; the clients {mine:.1f} s = "

@@ -21,13 +21,14 @@ from fastapi import FastAPI, Request, Response
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, StreamingResponse
+from PIL import Image
 from starlette.exceptions import HTTPException
 
 from pivot_vlm.errors import ConfigError
 from pivot_vlm.server.docs import RUN_RESPONSES, openapi_schema, request_body
 from pivot_vlm.server.errors import APIError
 from pivot_vlm.server.guard import BearerGuard
-from pivot_vlm.server.requests import plan
+from pivot_vlm.server.requests import RunPlan, RunRequest, plan
 from pivot_vlm.server.runs import Run, RunManager
 from pivot_vlm.server.store import RUN_ID, ensure_report, live_report
 from pivot_vlm.server.uploads import field_name, read_run_request
@@ -66,6 +67,11 @@ class ServeSettings:
         if self.allow_vlm:
             return self.allow_vlm
         return tuple(p for p in (self.vlm, "sim", "sim:*") if p)
+
+    def plan(self, req: RunRequest, image: bytes | Image.Image) -> RunPlan:
+        """``req`` checked against this server's VLMs and spending cap (:func:`plan`), as
+        the API and the demo both check a run."""
+        return plan(req, image, default_vlm=self.vlm, allow=self.allowed, max_cost=self.max_cost)
 
 
 DemoMounter = Callable[[FastAPI, RunManager, ServeSettings], Awaitable[None]]
@@ -178,12 +184,11 @@ def create_app(settings: ServeSettings, mount_demo: DemoMounter | None = None) -
         ``wait=true`` answers with the finished run, ``wait=false`` with 202 and its id."""
         req, image = await read_run_request(request, settings.max_upload)
 
-        def check() -> Any:
-            return plan(req, image, default_vlm=settings.vlm, allow=settings.allowed,
-                        max_cost=settings.max_cost)  # fmt: skip
-
         try:  # a large image is decoded off the event loop
-            ready = await asyncio.to_thread(check) if len(image) > 262_144 else check()
+            if len(image) > 262_144:
+                ready = await asyncio.to_thread(settings.plan, req, image)
+            else:
+                ready = settings.plan(req, image)
             pool.check(ready.vlm)
         except ConfigError as exc:
             why = " ".join(str(exc).split())

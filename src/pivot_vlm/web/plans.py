@@ -21,7 +21,6 @@ from pivot_vlm.server.requests import (
     SpaceRequest,
     TruthRequest,
     allowed,
-    plan,
 )
 from pivot_vlm.vlm.simulated import PROFILES
 
@@ -153,10 +152,4 @@ def make_plan(
             raise APIError(
                 422, "bad_config", f"{name} must be from {low} to {high} here, got {value:g}", name
             )
-    return plan(
-        form.request(truth),
-        source.image,
-        default_vlm=settings.vlm,
-        allow=settings.allowed,
-        max_cost=settings.max_cost,
-    )
+    return settings.plan(form.request(truth), source.image)

@@ -20,7 +20,6 @@ with that reason and never scores it.
 from __future__ import annotations
 
 import io
-import math
 import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -36,6 +35,7 @@ from pivot_vlm.errors import ConfigError, ImageError
 from pivot_vlm.judges import BoxJudge, Judge, MaskJudge, PointJudge
 from pivot_vlm.prompting.images import ImageSource, load_image
 from pivot_vlm.spaces.base import ActionSpace
+from pivot_vlm.validation import is_number
 
 __all__ = [
     "EDGE_SLACK",
@@ -65,7 +65,7 @@ MaskRef = str | os.PathLike[str] | bytes | Callable[[], "np.ndarray | Image.Imag
 
 def _finite(name: str, *values: float) -> None:
     for v in values:
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        if not is_number(v):
             raise ConfigError(f"{name} coordinates must be finite numbers, got {values!r}")
 
 
@@ -208,7 +208,7 @@ def _shown(values: tuple[float, ...]) -> str:
 
 def _check_tolerance(tolerance: Any) -> float:
     t = tolerance
-    if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t) or t < 0:
+    if not is_number(t) or t < 0:
         raise ConfigError(f"the hit tolerance must be a number of pixels >= 0, got {t!r}")
     return float(t)
 

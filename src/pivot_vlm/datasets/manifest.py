@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -37,6 +36,7 @@ from pivot_vlm.datasets.example import (
 )
 from pivot_vlm.datasets.files import decoded_lines, json_line
 from pivot_vlm.errors import ConfigError, PivotError
+from pivot_vlm.validation import is_number
 
 __all__ = ["read_manifest", "write_manifest"]
 
@@ -121,11 +121,11 @@ def _target(row: dict[str, Any], where: str, base: Path, check_files: bool) -> T
     if kind == "mask":
         return MaskTarget(_file(value, "mask", where, base, check_files))
     if kind == "action":
-        if not isinstance(value, list) or not value or not all(_is_number(v) for v in value):
+        if not isinstance(value, list) or not value or not all(is_number(v) for v in value):
             raise ConfigError(f"{where}: 'action' must be a list of finite numbers, got {value!r}")
         return ActionTarget(tuple(value))
     n = 2 if kind == "point" else 4
-    if not isinstance(value, list) or len(value) != n or not all(_is_number(v) for v in value):
+    if not isinstance(value, list) or len(value) != n or not all(is_number(v) for v in value):
         shape = "[x, y]" if kind == "point" else "[x0, y0, x1, y1]"
         raise ConfigError(f"{where}: {kind!r} must be {shape} (finite numbers), got {value!r}")
     if kind == "point":
@@ -134,10 +134,6 @@ def _target(row: dict[str, Any], where: str, base: Path, check_files: bool) -> T
     if not (x1 > x0 and y1 > y0):
         raise ConfigError(f"{where}: 'box' must have x1 > x0 and y1 > y0, got {value!r}")
     return BoxTarget(x0, y0, x1, y1)
-
-
-def _is_number(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def _file(value: Any, name: str, where: str, base: Path, check_files: bool) -> str:

@@ -10,7 +10,6 @@ prediction without a pixel and with ``error`` set, counted as a miss. Only bad s
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +27,7 @@ from pivot_vlm.errors import ConfigError, NoAnswerError, VLMError, one_line
 from pivot_vlm.evaluation.settings import EvalSettings
 from pivot_vlm.spaces import ActionSpace, Arrow2D, ImagePoint
 from pivot_vlm.trace.records import CallRecord
+from pivot_vlm.validation import is_number
 from pivot_vlm.vlm.base import VLM, Usage
 
 
@@ -86,9 +86,7 @@ def example_space(example: Example, size: tuple[int, int]) -> ActionSpace:
 
 
 def _numbers(values: Any, n: int) -> bool:
-    return len(values) == n and all(
-        isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in values
-    )
+    return len(values) == n and all(is_number(v) for v in values)
 
 
 async def predict(

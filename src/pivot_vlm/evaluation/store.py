@@ -15,7 +15,6 @@ wrong type is a ``ConfigError`` naming the file and the row, never a crash furth
 from __future__ import annotations
 
 import json
-import math
 import sqlite3
 import time
 from collections.abc import Iterator, Mapping, Sequence
@@ -25,6 +24,7 @@ from typing import Any
 
 from pivot_vlm.errors import ConfigError, PivotError
 from pivot_vlm.evaluation.settings import EvalSettings
+from pivot_vlm.validation import is_number
 
 SCHEMA = "pivot-vlm/eval/v1"
 STATUSES = ("ok", "bad", "error")
@@ -220,7 +220,7 @@ class ResultStore:
         if not isinstance(metrics, dict):
             raise self._bad(where, f"metrics {_shown(m)} is not a JSON object")
         for name, value in metrics.items():
-            if value is not None and not _is_number(value):
+            if value is not None and not is_number(value):
                 raise self._bad(where, f"metric {name!r} is {_shown(value)}, not a number")
         prediction = _json(p)
         if not isinstance(prediction, dict):
@@ -280,10 +280,6 @@ def _is_int(v: Any) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
 
-def _is_number(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-
-
 def _shown(value: Any) -> str:
     text = " ".join(repr(value).split())
     return text if len(text) <= 60 else text[:57] + "..."
@@ -307,6 +303,6 @@ def _prediction_problem(pred: dict[str, Any]) -> str | None:
         if n is not None and not (_is_int(n) and n >= 0):
             return f"usage {name} {_shown(n)} is not a count"
     cost = usage.get("cost_usd")
-    if cost is not None and not _is_number(cost):
+    if cost is not None and not is_number(cost):
         return f"usage cost_usd {_shown(cost)} is not a number"
     return None

@@ -12,7 +12,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -92,28 +92,39 @@ def running(settings: ServeSettings, timeout_s: float = 20.0) -> Iterator[Served
         sock.close()
 
 
-def wait_status(client: httpx.Client, run_id: str, statuses: set[str], timeout_s: float = 20.0):
-    """The run's summary once its status is one of ``statuses`` (polled, bounded)."""
+def _poll(
+    client: httpx.Client,
+    run_id: str,
+    done: Callable[[dict[str, Any]], bool],
+    late: Callable[[dict[str, Any]], str],
+    timeout_s: float,
+) -> dict[str, Any]:
+    """The run's summary once ``done(summary)``, polled; past ``timeout_s`` a TimeoutError
+    says ``late(summary)``."""
     deadline = time.monotonic() + timeout_s
     while True:
         summary = client.get(f"/v1/runs/{run_id}").json()
-        if summary["status"] in statuses:
+        if done(summary):
             return summary
         if time.monotonic() > deadline:
-            raise TimeoutError(f"run {run_id} still {summary['status']} after {timeout_s} s")
+            raise TimeoutError(late(summary))
         time.sleep(0.02)
+
+
+def wait_status(client: httpx.Client, run_id: str, statuses: set[str], timeout_s: float = 20.0):
+    """The run's summary once its status is one of ``statuses`` (polled, bounded)."""
+    return _poll(
+        client, run_id, lambda s: s["status"] in statuses,
+        lambda s: f"run {run_id} still {s['status']} after {timeout_s} s", timeout_s,
+    )  # fmt: skip
 
 
 def wait_calls(client: httpx.Client, run_id: str, calls: int, timeout_s: float = 20.0):
     """The run's summary once it has made at least ``calls`` calls."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        summary = client.get(f"/v1/runs/{run_id}").json()
-        if summary["calls"] >= calls or summary["status"] in FINAL:
-            return summary
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"run {run_id} made {summary['calls']} calls in {timeout_s} s")
-        time.sleep(0.02)
+    return _poll(
+        client, run_id, lambda s: s["calls"] >= calls or s["status"] in FINAL,
+        lambda s: f"run {run_id} made {s['calls']} calls in {timeout_s} s", timeout_s,
+    )  # fmt: skip
 
 
 # --- as a process -----------------------------------------------------------------------------

@@ -134,7 +134,8 @@ class GeminiVLM:
         self._clients: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, Any] = (
             weakref.WeakKeyDictionary()
         )
-        self._new_client()  # a bad key or address fails here, not at the first call
+        # built now, so a bad key or address fails here; the first loop to call takes it
+        self._unbound: Any = self._new_client()
 
     def _new_client(self) -> Any:
         try:
@@ -149,7 +150,9 @@ class GeminiVLM:
         loop = asyncio.get_running_loop()
         client = self._clients.get(loop)
         if client is None:
-            client = self._clients[loop] = self._new_client()
+            client = self._unbound if self._unbound is not None else self._new_client()
+            self._clients[loop] = client
+            self._unbound = None
         return client
 
     async def aclose(self) -> None:

@@ -20,6 +20,7 @@ Needs the ``hf`` extra: ``pip install 'pivot-vlm[hf]'``. The cost of a call is u
 from __future__ import annotations
 
 import asyncio
+import importlib.util
 import io
 import os
 import re
@@ -89,11 +90,14 @@ class HFVLM:
         self.max_image_side = max_image_side
         self.default_options = dict(default_options or {})
         _check_options(self.default_options)
+        _check_installed()
+        # a wrong folder or an unreachable hub is said before torch takes seconds to import
+        ref = _ref(self.model_or_path) if processor is None or model is None else ""
         self._torch = _import_torch()
         if processor is None:
-            processor = _load_processor(self.model_or_path, self.name)
+            processor = _load_processor(ref, self.name)
         if model is None:
-            model = _load_model(self.model_or_path, device, dtype, self.name)
+            model = _load_model(ref, device, dtype, self.name)
         self.model = model
         self.processor = processor
         self._lock = threading.Lock()  # one generation at a time on this model
@@ -247,18 +251,18 @@ def _ref(model_or_path: str) -> str:
     return model_or_path
 
 
-def _load_processor(model_or_path: str, name: str) -> Any:
-    """The processor for this folder or hub id."""
+def _load_processor(ref: str, name: str) -> Any:
+    """The processor for this folder or hub id (as :func:`_ref` gives it)."""
     transformers = _import_transformers()
-    ref = _ref(model_or_path)
     try:
         return transformers.AutoProcessor.from_pretrained(ref)
     except Exception as exc:
         raise ConfigError(f"{name}: cannot load the processor: {_why(exc)}") from None
 
 
-def _load_model(model_or_path: str, device: str, dtype: str | None, name: str) -> Any:
-    """The model for this folder or hub id, on ``device`` in ``dtype``."""
+def _load_model(ref: str, device: str, dtype: str | None, name: str) -> Any:
+    """The model for this folder or hub id (as :func:`_ref` gives it), on ``device`` in
+    ``dtype``."""
     torch = _import_torch()
     transformers = _import_transformers()
     auto_model = _auto_model_class(transformers)
@@ -267,7 +271,6 @@ def _load_model(model_or_path: str, device: str, dtype: str | None, name: str) -
         value = "auto" if dtype == "auto" else getattr(torch, dtype)
         major = int(str(transformers.__version__).split(".")[0])
         kwargs["dtype" if major >= 5 else "torch_dtype"] = value
-    ref = _ref(model_or_path)
     try:
         model = auto_model.from_pretrained(ref, **kwargs)
         model.to(device)
@@ -275,6 +278,18 @@ def _load_model(model_or_path: str, device: str, dtype: str | None, name: str) -
     except Exception as exc:
         raise ConfigError(f"{name}: cannot load the model: {_why(exc)}") from None
     return model
+
+
+def _check_installed() -> None:
+    """A ConfigError naming the install when torch or transformers is missing, found without
+    importing them."""
+    for name in ("torch", "transformers"):
+        try:
+            found = importlib.util.find_spec(name) is not None
+        except (ImportError, ValueError):  # ValueError: a module without a spec
+            found = False
+        if not found:
+            raise ConfigError(f"hf: the Hugging Face provider needs {name}: {INSTALL}")
 
 
 def _import_torch() -> Any:

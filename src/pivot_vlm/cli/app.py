@@ -3,8 +3,10 @@ entry point that turns usage errors into one line on stderr."""
 
 from __future__ import annotations
 
+import functools
 import sys
 import warnings
+from typing import Any
 
 import typer
 
@@ -42,6 +44,13 @@ def _one_line_warning(message: Warning | str, *_: object, **__: object) -> None:
     err.print(f"warning: {one_line(message)}", markup=False)  # type: ignore[arg-type]
 
 
+@functools.cache
+def _command() -> Any:
+    """The Click command tree of :data:`app`, built once a process: building it reads every
+    command's signature, about 10 ms."""
+    return metavars.apply(typer.main.get_command(app))
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``pivot-vlm`` script: usage errors, too, are one line on stderr."""
     args = sys.argv[1:] if argv is None else argv
@@ -50,8 +59,7 @@ def main(argv: list[str] | None = None) -> None:
     with terminating_as_interrupt() as caught, warnings.catch_warnings():
         warnings.showwarning = _one_line_warning
         try:
-            command = metavars.apply(typer.main.get_command(app))
-            code = command.main(args=args, prog_name="pivot-vlm", standalone_mode=False)
+            code = _command().main(args=args, prog_name="pivot-vlm", standalone_mode=False)
         except typer.Abort:
             err.print("interrupted", markup=False)
             code = 130

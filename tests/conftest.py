@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import gc
 import os
+import ssl
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -20,6 +21,14 @@ from fakes.servers import FakeServer, serve
 # __pycache__ (git ignores it), as an ordinary checkout does.
 sys.dont_write_bytecode = False
 os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+
+# No test makes a TLS connection, yet every provider's SDK client builds a TLS context when it
+# is made, hundreds in all. From the system's CA folder that takes 0.3 ms, from its one-file
+# bundle (SSL_CERT_FILE, or certifi's) 22 ms: trust the same certificates, from the folder.
+_CA_FOLDER = ssl.get_default_verify_paths().capath
+if _CA_FOLDER and os.path.isdir(_CA_FOLDER):
+    os.environ.pop("SSL_CERT_FILE", None)
+    os.environ["SSL_CERT_DIR"] = _CA_FOLDER
 
 
 @pytest.fixture
@@ -56,7 +65,38 @@ def server(_http_server: FakeServer) -> Iterator[Callable[..., FakeServer]]:
     _http_server.script = []
 
 
+# Test modules that import the same slow-to-import libraries (torch and transformers, the
+# Anthropic and Gemini SDKs: 4-5 s of CPU together) run in one pytest-xdist worker, which then
+# imports them once. Every other module is a group of its own, as with --dist loadscope.
+SHARED_WORKER = frozenset(
+    {
+        "test_anthropic.py",
+        "test_context_providers.py",
+        "test_gemini.py",
+        "test_hf_datasets.py",
+        "test_hf_local.py",
+        "test_provider_contract.py",
+        "test_secrets.py",
+        "test_secrets_e2e.py",
+    }
+)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        group = "sdks" if item.path.name in SHARED_WORKER else item.path.as_posix()
+        item.add_marker(pytest.mark.xdist_group(group))
+
+
 def pytest_collection_finish(session: pytest.Session) -> None:
     """What collection imported lives to the end: keep it out of every later garbage
     collection (each full one otherwise walks torch's, gradio's and ray's objects)."""
+    gc.freeze()
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    """Collect once, then freeze what is left: pytest's closing check for unraisable
+    exceptions collects five times more, and each would walk the whole heap again. Garbage
+    is still collected, with that check listening, by the collection here."""
+    gc.collect()
     gc.freeze()

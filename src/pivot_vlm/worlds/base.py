@@ -97,8 +97,7 @@ class MujocoWorld(gym.Env):
         self.render_mode = render_mode
         self.steps = 0
         self._start = time.perf_counter()
-        self._renderer: mujoco.Renderer | None = None
-        self._depth_renderer: mujoco.Renderer | None = None
+        self._renderer: mujoco.Renderer | None = None  # one GL context for colour and depth
 
     # -- set-up ------------------------------------------------------------------------------
 
@@ -156,10 +155,9 @@ class MujocoWorld(gym.Env):
         return self._rgb()
 
     def close(self) -> None:
-        for r in (self._renderer, self._depth_renderer):
-            if r is not None:
-                r.close()
-        self._renderer = self._depth_renderer = None
+        if self._renderer is not None:
+            self._renderer.close()
+        self._renderer = None
 
     # -- views -------------------------------------------------------------------------------
 
@@ -170,23 +168,23 @@ class MujocoWorld(gym.Env):
             self.model, self.data, self.camera_name, self.config.width, self.config.height
         )
 
-    def _renderers(self) -> tuple[mujoco.Renderer, mujoco.Renderer]:
-        if self._renderer is None or self._depth_renderer is None:
-            h, w = self.config.height, self.config.width
-            self._renderer = mujoco.Renderer(self.model, h, w)
-            self._depth_renderer = mujoco.Renderer(self.model, h, w)
-            self._depth_renderer.enable_depth_rendering()
-        return self._renderer, self._depth_renderer
+    def _render(self, depth: bool) -> np.ndarray:
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, self.config.height, self.config.width)
+        r = self._renderer
+        if depth:
+            r.enable_depth_rendering()
+        try:
+            r.update_scene(self.data, camera=self.camera_name)
+            return r.render()
+        finally:
+            r.disable_depth_rendering()
 
     def _rgb(self) -> np.ndarray:
-        rgb, _ = self._renderers()
-        rgb.update_scene(self.data, camera=self.camera_name)
-        return rgb.render().copy()
+        return self._render(depth=False).copy()
 
     def _depth(self) -> np.ndarray:
-        _, depth = self._renderers()
-        depth.update_scene(self.data, camera=self.camera_name)
-        return depth.render().astype(np.float32, copy=True)
+        return self._render(depth=True).astype(np.float32, copy=True)
 
     def _observation(self) -> dict[str, np.ndarray]:
         return {"rgb": self._rgb(), "depth": self._depth(), **self._proprio()}

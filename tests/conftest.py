@@ -82,6 +82,16 @@ SHARED_WORKER = frozenset(
 )
 
 
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
+    """``-n auto``: one worker more than this process may use cores, as about a third of the
+    suite's time is spent waiting on the processes, servers and browser it starts
+    (PYTEST_XDIST_AUTO_NUM_WORKERS, when set, decides instead)."""
+    if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
+        return None
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return (cores or 1) + 1
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         group = "sdks" if item.path.name in SHARED_WORKER else item.path.as_posix()

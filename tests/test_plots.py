@@ -2,16 +2,17 @@
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
 
 import pytest
+from PIL import Image
 
-pytest.importorskip("matplotlib")
+from fakes.cli import cli
+from pivot_vlm.evaluation.plots import BASELINE_STYLES
 
-from PIL import Image  # noqa: E402
-
-from fakes.cli import cli  # noqa: E402
-from pivot_vlm.evaluation.plots import BASELINE_STYLES  # noqa: E402
+if importlib.util.find_spec("matplotlib") is None:  # found, not imported: the tests import it
+    pytest.skip("matplotlib is not installed (the eval extra has it)", allow_module_level=True)
 
 
 def test_baselines_never_share_a_style() -> None:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
+from types import ModuleType
 
 import pytest
 
@@ -11,14 +13,25 @@ from pivot_vlm.datasets.hf_hub import examples_from_rows, load_hf, undecoded
 from pivot_vlm.datasets.refcoco import load_refcoco
 from pivot_vlm.errors import ConfigError
 
-datasets = pytest.importorskip("datasets")
-if not hasattr(datasets, "load_dataset"):  # datasets missing or shadowed
+if importlib.util.find_spec("datasets") is None:
     pytest.skip("Hugging Face datasets is not installed", allow_module_level=True)
+
+
+@pytest.fixture(scope="module")
+def datasets() -> ModuleType:
+    """Hugging Face datasets, imported by the tests that use it (not by every worker that
+    collects this file: it takes a second)."""
+    import datasets
+
+    if not hasattr(datasets, "load_dataset"):  # shadowed
+        pytest.skip("Hugging Face datasets is not installed")
+    return datasets
+
 
 POLYGON = "[(0.25, 0.5), (0.5, 0.5), (0.5, 1.0), (0.25, 1.0)]"
 
 
-def _refcoco_parquet(path: Path, png: bytes) -> Path:
+def _refcoco_parquet(datasets: ModuleType, path: Path, png: bytes) -> Path:
     features = datasets.Features(
         {
             "question_id": datasets.Value("string"),
@@ -49,9 +62,11 @@ def _refcoco_parquet(path: Path, png: bytes) -> Path:
     return path
 
 
-def test_streamed_rows_keep_images_encoded(tmp_path: Path, scene, encode) -> None:
+def test_streamed_rows_keep_images_encoded(
+    datasets: ModuleType, tmp_path: Path, scene, encode
+) -> None:
     png = encode(scene(32, 24, (4, 6, 20, 18)), "PNG")
-    path = _refcoco_parquet(tmp_path / "data" / "val-00000-of-00001.parquet", png)
+    path = _refcoco_parquet(datasets, tmp_path / "data" / "val-00000-of-00001.parquet", png)
     stream = datasets.load_dataset("parquet", data_files=str(path), split="train", streaming=True)
     examples = list(examples_from_rows("refcoco", undecoded(stream), "val"))
     assert [e.instruction for e in examples] == ["left zebra", "zebra on the left"]
@@ -63,7 +78,7 @@ def test_streamed_rows_keep_images_encoded(tmp_path: Path, scene, encode) -> Non
     assert local.target == examples[0].target and local.image == png
 
 
-def test_decoded_rows_are_accepted_too(tmp_path: Path, scene, encode) -> None:
+def test_decoded_rows_are_accepted_too(datasets: ModuleType, tmp_path: Path, scene, encode) -> None:
     png = encode(scene(100, 80, (25, 40, 50, 80)), "PNG")
     features = datasets.Features(
         {

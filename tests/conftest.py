@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import gc
 import os
+import re
 import ssl
 import sys
 from collections.abc import Callable, Iterator
@@ -23,12 +24,20 @@ sys.dont_write_bytecode = False
 os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
 
 # No test makes a TLS connection, yet every provider's SDK client builds a TLS context when it
-# is made, hundreds in all. From the system's CA folder that takes 0.3 ms, from its one-file
-# bundle (SSL_CERT_FILE, or certifi's) 22 ms: trust the same certificates, from the folder.
-_CA_FOLDER = ssl.get_default_verify_paths().capath
-if _CA_FOLDER and os.path.isdir(_CA_FOLDER):
+# is made, hundreds in all. From the system's one-file CA bundle that takes 22 ms, from its
+# hashed CA folder 0.3 ms. Where the folder holds the system's certificates and no other
+# bundle or folder was chosen (a bundle in that folder is the system's, as on Debian), the
+# suite trusts them from the folder.
+_FOLDER = os.path.realpath(ssl.get_default_verify_paths().openssl_capath)
+_BUNDLE, _DIR = os.environ.get("SSL_CERT_FILE"), os.environ.get("SSL_CERT_DIR")
+if (
+    os.path.isdir(_FOLDER)
+    and any(re.fullmatch(r"[0-9a-f]{8}\.\d+", name) for name in os.listdir(_FOLDER))
+    and (_BUNDLE is None or os.path.dirname(os.path.realpath(_BUNDLE)) == _FOLDER)
+    and (_DIR is None or os.path.realpath(_DIR) == _FOLDER)
+):
     os.environ.pop("SSL_CERT_FILE", None)
-    os.environ["SSL_CERT_DIR"] = _CA_FOLDER
+    os.environ["SSL_CERT_DIR"] = _FOLDER
 
 
 @pytest.fixture
@@ -67,7 +76,7 @@ def server(_http_server: FakeServer) -> Iterator[Callable[..., FakeServer]]:
 
 # Test modules that import the same slow-to-import libraries (torch and transformers, the
 # Anthropic and Gemini SDKs: 4-5 s of CPU together) run in one pytest-xdist worker, which then
-# imports them once. Every other module is a group of its own, as with --dist loadscope.
+# imports them once (--dist loadgroup). Every other module is a group of its own.
 SHARED_WORKER = frozenset(
     {
         "test_anthropic.py",
@@ -83,15 +92,16 @@ SHARED_WORKER = frozenset(
 
 
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
-    """``-n auto``: one worker more than this process may use cores, as about a third of the
-    suite's time is spent waiting on the processes, servers and browser it starts
-    (PYTEST_XDIST_AUTO_NUM_WORKERS, when set, decides instead)."""
-    if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
+    """``-n auto``: one worker more than the cores this process may use, as about a third of
+    the suite's time is spent waiting on the processes, servers and browser it starts
+    (PYTEST_XDIST_AUTO_NUM_WORKERS, when set, decides instead; ``-n logical`` is xdist's)."""
+    if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS") or config.option.numprocesses != "auto":
         return None
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     return (cores or 1) + 1
 
 
+@pytest.hookimpl(tryfirst=True)  # marked before any plugin reads the marks
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         group = "sdks" if item.path.name in SHARED_WORKER else item.path.as_posix()
@@ -105,7 +115,7 @@ def pytest_collection_finish(session: pytest.Session) -> None:
 
 
 def pytest_sessionfinish(session: pytest.Session) -> None:
-    """Collect once, then freeze what is left: pytest's closing check for unraisable
+    """Collect once, then freeze what is left: pytest's (≥ 8.4) closing check for unraisable
     exceptions collects five times more, and each would walk the whole heap again. Garbage
     is still collected, with that check listening, by the collection here."""
     gc.collect()

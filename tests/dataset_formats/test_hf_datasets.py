@@ -21,8 +21,7 @@ if importlib.util.find_spec("datasets") is None:
 def datasets() -> ModuleType:
     """Hugging Face datasets, imported by the tests that use it (not by every worker that
     collects this file: it takes a second)."""
-    import datasets
-
+    datasets = pytest.importorskip("datasets")
     if not hasattr(datasets, "load_dataset"):  # shadowed
         pytest.skip("Hugging Face datasets is not installed")
     return datasets
@@ -112,7 +111,9 @@ def test_unknown_repo_lists_supported() -> None:
         load_hf("chanhee-luke/RoboSpatial-Home", split="configuration")
 
 
-def test_an_unreachable_hub_is_one_line_at_once(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_an_unreachable_hub_is_one_line_at_once(
+    datasets: ModuleType, monkeypatch: pytest.MonkeyPatch
+) -> None:
     import time
 
     from pivot_vlm.errors import PivotError

@@ -135,7 +135,7 @@ class GeminiVLM:
             weakref.WeakKeyDictionary()
         )
         # built now, so a bad key or address fails here; the first loop to call takes it
-        self._unbound: Any = self._new_client()
+        self._unbound: list[Any] = [self._new_client()]
 
     def _new_client(self) -> Any:
         try:
@@ -150,16 +150,20 @@ class GeminiVLM:
         loop = asyncio.get_running_loop()
         client = self._clients.get(loop)
         if client is None:
-            client = self._unbound if self._unbound is not None else self._new_client()
+            try:
+                client = self._unbound.pop()  # taken once, even by loops in two threads
+            except IndexError:
+                client = self._new_client()
             self._clients[loop] = client
-            self._unbound = None
         return client
 
     async def aclose(self) -> None:
         """Close the client of the running event loop (others close with their loops)."""
-        client = self._clients.pop(asyncio.get_running_loop(), None)
-        if client is not None:
-            await client.aio.aclose()
+        clients = [self._clients.pop(asyncio.get_running_loop(), None), *self._unbound]
+        self._unbound.clear()
+        for client in clients:
+            if client is not None:
+                await client.aio.aclose()
 
     async def complete(self, messages: Sequence[Message], **options: Any) -> Completion:
         """One generateContent request; the first candidate's text, its usage and cost."""

@@ -90,9 +90,10 @@ class HFVLM:
         self.max_image_side = max_image_side
         self.default_options = dict(default_options or {})
         _check_options(self.default_options)
-        _check_installed()
+        loads = processor is None or model is None
+        _check_installed(("torch", "transformers") if loads else ("torch",))
         # a wrong folder or an unreachable hub is said before torch takes seconds to import
-        ref = _ref(self.model_or_path) if processor is None or model is None else ""
+        ref = _ref(self.model_or_path) if loads else ""
         self._torch = _import_torch()
         if processor is None:
             processor = _load_processor(ref, self.name)
@@ -280,23 +281,29 @@ def _load_model(ref: str, device: str, dtype: str | None, name: str) -> Any:
     return model
 
 
-def _check_installed() -> None:
-    """A ConfigError naming the install when torch or transformers is missing, found without
-    importing them."""
-    for name in ("torch", "transformers"):
+def _check_installed(names: Sequence[str]) -> None:
+    """A ConfigError naming the install when one of ``names`` is missing, found without
+    importing it (torch takes seconds)."""
+    for name in names:
         try:
             found = importlib.util.find_spec(name) is not None
-        except (ImportError, ValueError):  # ValueError: a module without a spec
+        except ValueError:  # in sys.modules without a spec: it is there
+            found = True
+        except ImportError:
             found = False
         if not found:
-            raise ConfigError(f"hf: the Hugging Face provider needs {name}: {INSTALL}")
+            raise _missing(name)
+
+
+def _missing(name: str) -> ConfigError:
+    return ConfigError(f"hf: the Hugging Face provider needs {name}: {INSTALL}")
 
 
 def _import_torch() -> Any:
     try:
         import torch
     except ImportError:
-        raise ConfigError(f"hf: the Hugging Face provider needs torch: {INSTALL}") from None
+        raise _missing("torch") from None
     return torch
 
 
@@ -304,7 +311,7 @@ def _import_transformers() -> Any:
     try:
         import transformers
     except ImportError:
-        raise ConfigError(f"hf: the Hugging Face provider needs transformers: {INSTALL}") from None
+        raise _missing("transformers") from None
     return transformers
 
 

@@ -158,7 +158,8 @@ class GeminiVLM:
         return client
 
     async def aclose(self) -> None:
-        """Close the client of the running event loop (others close with their loops)."""
+        """Close the client of the running event loop, and the first one if no loop took it
+        (others close with their loops)."""
         clients = [self._clients.pop(asyncio.get_running_loop(), None), *self._unbound]
         self._unbound.clear()
         for client in clients:

@@ -169,6 +169,7 @@ class MujocoWorld(gym.Env):
         )
 
     def _render(self, depth: bool) -> np.ndarray:
+        """The camera's colour (or ``depth``) image, from one renderer: one GL context."""
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.model, self.config.height, self.config.width)
         r = self._renderer

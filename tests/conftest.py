@@ -4,6 +4,7 @@ session (tests/fakes/servers.py), scripted afresh by each test that asks for it.
 from __future__ import annotations
 
 import gc
+import io
 import os
 import re
 import ssl
@@ -40,14 +41,22 @@ if (
     os.environ["SSL_CERT_DIR"] = _FOLDER
 
 
-@pytest.fixture
-def photo(tmp_path: Path) -> Path:
-    """A 320×240 textured RGB PNG."""
+@pytest.fixture(scope="session")
+def _photo_png() -> bytes:
+    """The bytes of ``photo``, encoded once per worker (encoding it takes ~10 ms)."""
     rng = np.random.default_rng(0)
     y, x = np.mgrid[0:240, 0:320]
     arr = np.stack([x % 256, y % 256, (x + y) % 256], -1) * 0.6 + rng.integers(0, 80, (240, 320, 3))
+    buf = io.BytesIO()
+    Image.fromarray(arr.clip(0, 255).astype(np.uint8)).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+@pytest.fixture
+def photo(tmp_path: Path, _photo_png: bytes) -> Path:
+    """A 320×240 textured RGB PNG."""
     path = tmp_path / "photo.png"
-    Image.fromarray(arr.clip(0, 255).astype(np.uint8)).save(path)
+    path.write_bytes(_photo_png)
     return path
 
 

@@ -327,14 +327,18 @@ def test_the_page_runs_pivot_live_and_requests_nothing_outside(page_server: str,
         d.find_element(By.ID, "run").click()
         wait.until(lambda _: "Running:" in text("#status") or "Answer" in text("#answer"))
         # the galleries fill as calls are answered: one image per iteration and instance
-        counts = lambda: [  # noqa: E731
-            len(d.find_elements(By.CSS_SELECTOR, f"#instance-{i} img")) for i in (1, 2, 3)
-        ]
+        # (the answer and the three counts read in one script: one browser command a poll)
+        state = lambda: d.execute_script(  # noqa: E731
+            "return [(document.querySelector('#answer') || {}).innerText || '',"
+            " [1, 2, 3].map(i => document.querySelectorAll(`#instance-${i} img`).length)];"
+        )
+        counts = lambda: state()[1]  # noqa: E731
         partial = []  # gallery counts seen before the answer: the page updates as calls come
 
         def answered(_: Any) -> bool:
-            done = "Answer: pixel" in text("#answer")
-            if not done and 0 < sum(now := counts()) < 9:
+            answer, now = state()
+            done = "Answer: pixel" in answer
+            if not done and 0 < sum(now) < 9:
                 partial.append(now)
             return done
 

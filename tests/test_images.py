@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from PIL import Image, ImageFile
 
 from pivot_vlm.errors import ConfigError, ImageError
-from pivot_vlm.prompting.images import load_image, to_rgb
+from pivot_vlm.prompting.images import LoadedImage, load_image, load_source, to_rgb
 
 
 def _noise(size: tuple[int, int] = (64, 48), seed: int = 0) -> Image.Image:
@@ -186,6 +186,56 @@ def test_exif_orientation_from_pil_input_does_not_modify_it() -> None:
     out = load_image(img)
     assert out.size == (2, 4)
     assert img.size == (4, 2)
+
+
+def test_a_plain_rgb_png_comes_with_its_own_bytes(tmp_path: Path) -> None:
+    src = _noise()
+    path = _save(src, tmp_path / "a.png", "PNG", pnginfo=None, dpi=(72, 72))
+    data = path.read_bytes()
+    for source in (path, str(path), data):
+        loaded = load_source(source)
+        assert loaded.png == data and loaded.image.tobytes() == src.tobytes()
+    again = load_source(LoadedImage(src, data))  # kept, the image copied
+    assert again.png == data and again.image is not src
+    assert again.image.tobytes() == src.tobytes()
+    interlaced = _save(src, tmp_path / "i.png", "PNG", interlace=True)
+    assert load_source(interlaced).png == interlaced.read_bytes()
+
+
+def _png_16bit_rgb(width: int, height: int) -> bytes:
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        crc = struct.pack(">I", zlib.crc32(kind + body) & 0xFFFFFFFF)
+        return struct.pack(">I", len(body)) + kind + body + crc
+
+    rows = b"".join(b"\0" + b"\x12\x34" * 3 * width for _ in range(height))
+    header = struct.pack(">IIBBBBB", width, height, 16, 2, 0, 0, 0)
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(rows))
+            + chunk(b"IEND", b""))  # fmt: skip
+
+
+def test_a_png_whose_file_is_not_its_pixels_comes_without_bytes(tmp_path: Path) -> None:
+    src = _noise()
+    exif = Image.Exif()
+    exif[0x0112] = 6
+    others = {
+        "rgba": _save(src.convert("RGBA"), tmp_path / "a.png", "PNG"),
+        "grey": _save(src.convert("L"), tmp_path / "l.png", "PNG"),
+        "palette": _save(src.convert("P"), tmp_path / "p.png", "PNG"),
+        "transparency": _save(src, tmp_path / "t.png", "PNG", transparency=(0, 0, 0)),
+        "icc profile": _save(src, tmp_path / "c.png", "PNG", icc_profile=b"\0" * 128),
+        "exif": _save(src, tmp_path / "e.png", "PNG", exif=exif.tobytes()),
+        "jpeg": _save(src, tmp_path / "j.jpg", "JPEG"),
+        "animated": _save(
+            src, tmp_path / "n.png", "PNG", save_all=True, append_images=[_noise(seed=1)]
+        ),  # fmt: skip
+    }
+    for name, path in others.items():
+        loaded = load_source(path)
+        assert loaded.png is None, name
+        assert loaded.image.tobytes() == load_image(path).tobytes(), name
+    deep = load_source(_png_16bit_rgb(5, 4))  # decodes as 8-bit RGB; the file has 16 bits
+    assert deep.image.mode == "RGB" and deep.png is None
+    assert load_source(src).png is None and load_source(np.asarray(src)).png is None
 
 
 def test_numpy_inputs() -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -313,6 +314,22 @@ def test_reused_folder_keeps_no_stale_images(photo: Path, tmp_path: Path) -> Non
     run(photo, "x", sim(), config=PivotConfig(parallel=1, iterations=1), out_dir=out)
     names = sorted(p.name for p in (out / "images").iterdir())
     assert names == ["answer.png", "input.png", "instance0_iter0.jpg"]  # the JPEG as sent
+
+
+def test_the_input_image_is_the_given_png_itself_or_what_the_run_saw(
+    photo: Path, tmp_path: Path
+) -> None:
+    cfg = PivotConfig(parallel=1, iterations=1)
+    run(photo, "x", sim(), config=cfg, out_dir=tmp_path / "plain")
+    assert (tmp_path / "plain" / "images" / "input.png").read_bytes() == photo.read_bytes()
+    rgba = tmp_path / "rgba.png"
+    Image.open(photo).convert("RGBA").save(rgba)
+    small = replace(cfg, max_side=100)
+    for name, source, config in (("rgba", rgba, cfg), ("downscaled", photo, small)):
+        result = run(source, "x", sim(), config=config, out_dir=tmp_path / name)
+        written = Image.open(tmp_path / name / "images" / "input.png")
+        assert written.mode == "RGB" and written.tobytes() == result.trace.source.tobytes(), name
+    assert Image.open(tmp_path / "downscaled" / "images" / "input.png").size == (100, 75)
 
 
 def test_the_answer_image_outlines_a_recorded_box(photo: Path, tmp_path: Path) -> None:

@@ -160,6 +160,7 @@ def test_trace_report_and_images(http: httpx.Client, served: Served) -> None:
     assert report.headers["content-type"].startswith("text/html")
     for name in ("input.png", "answer.png"):
         assert http.get(f"/v1/runs/{run['id']}/images/{name}").content[:4] == b"\x89PNG"
+    assert (folder / "images" / "input.png").read_bytes() == png()  # the upload, as it came
     assert {"trace.json", "report.html", "status.json", "events.jsonl", "request.json"} <= {
         p.name for p in folder.iterdir()
     }

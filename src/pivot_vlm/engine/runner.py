@@ -28,7 +28,7 @@ from pivot_vlm.engine.optimizer import PivotOptimizer
 from pivot_vlm.engine.result import InstanceResult, PivotResult, run_meta
 from pivot_vlm.errors import ConfigError, NoAnswerError, PivotError
 from pivot_vlm.judges import outcome, truth_judge
-from pivot_vlm.prompting.images import ImageSource, downscale, load_image
+from pivot_vlm.prompting.images import ImageSource, downscale, load_source
 from pivot_vlm.prompting.messages import context_parts
 from pivot_vlm.prompting.render import draw_truth, render_marks
 from pivot_vlm.prompting.zoom import View, zoom_view
@@ -72,7 +72,8 @@ async def arun(
         raise ConfigError("instruction is empty: say what the VLM should find or do")
     instruction = instruction.strip()
     config.check_instruction(instruction)
-    img = load_image(image)
+    loaded = load_source(image)
+    img = loaded.image
     w, h = img.size
     radius = config.marks_radius(img.size)
     if out_dir is not None:
@@ -111,6 +112,7 @@ async def arun(
         trace=Trace(
             meta=run_meta(img, instruction, space, vlm, config, ground_truth),
             source=work,
+            source_png=loaded.png if work is img else None,  # as given: no need to encode it
             image_scale=scale,
             context=tuple(part.data for part in shown),
         ),

@@ -14,6 +14,7 @@ from __future__ import annotations
 import io
 import os
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
@@ -26,8 +27,10 @@ __all__ = [
     "DEFAULT_MAX_PIXELS",
     "DEFAULT_MAX_SIDE",
     "ImageSource",
+    "LoadedImage",
     "downscale",
     "load_image",
+    "load_source",
     "to_rgb",
 ]
 
@@ -37,7 +40,19 @@ DEFAULT_MAX_PIXELS = 50_000_000
 DEFAULT_MAX_SIDE = 1568
 """Largest width × height :func:`load_image` accepts unless told otherwise."""
 
-ImageSource = str | os.PathLike[str] | bytes | Image.Image | np.ndarray
+
+@dataclass(frozen=True)
+class LoadedImage:
+    """An image as :func:`load_image` makes it, and ``png``: the PNG it was decoded from when
+    that file holds exactly these pixels and nothing that changes how they look (8-bit RGB,
+    one frame, no transparency, colour profile, gamma or EXIF), else None. The file can then
+    stand for the image as it is, byte for byte, without encoding the image again."""
+
+    image: Image.Image
+    png: bytes | None = None
+
+
+ImageSource = str | os.PathLike[str] | bytes | Image.Image | np.ndarray | LoadedImage
 
 _WHITE = (255, 255, 255)
 _ORIENTATION_TAG = 0x0112
@@ -47,9 +62,9 @@ _ALPHA_MODES = frozenset({"RGBA", "RGBa", "LA", "La", "PA"})
 def load_image(source: ImageSource, *, max_pixels: int = DEFAULT_MAX_PIXELS) -> Image.Image:
     """Return ``source`` as a new, fully decoded RGB image in display orientation.
 
-    ``source`` is a path, the bytes of an encoded image, a Pillow image (never modified) or a
+    ``source`` is a path, the bytes of an encoded image, a Pillow image (never modified), a
     numpy array (H×W, H×W×1, H×W×3 or H×W×4; uint8, uint16, bool, other integers within
-    0–255, or floats within [0, 1]).
+    0–255, or floats within [0, 1]) or a :class:`LoadedImage`.
 
     Conversions: transparency is composited over white; 16-bit greys are scaled by 1/257
     (65535 → 255); 32-bit integer ('I') and float ('F') images are min–max normalised to
@@ -62,38 +77,54 @@ def load_image(source: ImageSource, *, max_pixels: int = DEFAULT_MAX_PIXELS) -> 
     the pixel count is checked from the header before decoding. Raises ``ConfigError`` when
     ``max_pixels`` is not a positive integer.
     """
+    return _load_checked(source, max_pixels).image
+
+
+def load_source(source: ImageSource, *, max_pixels: int = DEFAULT_MAX_PIXELS) -> LoadedImage:
+    """:func:`load_image`'s image with, when ``source`` is such a PNG (its bytes, a path to it
+    or a :class:`LoadedImage` that has them), the PNG's bytes: a run's trace keeps them as its
+    input image instead of encoding the image again. Raises as :func:`load_image` does."""
+    return _load_checked(source, max_pixels)
+
+
+def _load_checked(source: ImageSource, max_pixels: int) -> LoadedImage:
     if isinstance(max_pixels, bool) or not isinstance(max_pixels, int) or max_pixels < 1:
         raise ConfigError(f"max_pixels must be an integer >= 1, got {max_pixels!r}")
     with warnings.catch_warnings(record=True) as caught:  # Pillow warns once per bad tag
         warnings.simplefilter("always", UserWarning)
-        image = _load(source, max_pixels)
+        loaded = _load(source, max_pixels)
     noted = [w for w in caught if not issubclass(w.category, Image.DecompressionBombWarning)]
     if noted:
         more = f" (and {len(noted) - 1} more)" if len(noted) > 1 else ""
         warnings.warn(
             f"image {_name(source)}: {one_line(noted[-1].message)}{more}; the pixels are used",
             ImageWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
-    return image
+    return loaded
 
 
 def _name(source: ImageSource) -> str:
     if isinstance(source, str | os.PathLike):
         return str(source)
-    return "<PIL image>" if isinstance(source, Image.Image) else f"<{type(source).__name__}>"
+    if isinstance(source, Image.Image | LoadedImage):
+        return "<PIL image>"
+    return f"<{type(source).__name__}>"
 
 
-def _load(source: ImageSource, max_pixels: int) -> Image.Image:
+def _load(source: ImageSource, max_pixels: int) -> LoadedImage:
+    if isinstance(source, LoadedImage):
+        return LoadedImage(_finish(source.image, "<PIL image>", max_pixels, copy=True), source.png)
     if isinstance(source, Image.Image):
-        return _finish(source, "<PIL image>", max_pixels, copy=True)
+        return LoadedImage(_finish(source, "<PIL image>", max_pixels, copy=True))
     if isinstance(source, np.ndarray):
-        return _from_array(source, max_pixels)
+        return LoadedImage(_from_array(source, max_pixels))
     if isinstance(source, bytes | bytearray | memoryview):
         data = bytes(source)
         if not data:
             raise ImageError("cannot load image <bytes>: no data (0 bytes)")
-        return _decode(io.BytesIO(data), "<bytes>", max_pixels)
+        image, plain = _decode(io.BytesIO(data), "<bytes>", max_pixels)
+        return LoadedImage(image, data if plain else None)
     if isinstance(source, str | os.PathLike):
         return _load_path(Path(source), max_pixels)
     raise ImageError(
@@ -137,7 +168,7 @@ def to_rgb(image: Image.Image) -> Image.Image:
         raise ImageError(f"cannot convert image mode {mode!r} to RGB: {one_line(exc)}") from exc
 
 
-def _load_path(path: Path, max_pixels: int) -> Image.Image:
+def _load_path(path: Path, max_pixels: int) -> LoadedImage:
     name = str(path)
     try:
         size = path.stat().st_size
@@ -151,13 +182,18 @@ def _load_path(path: Path, max_pixels: int) -> Image.Image:
         raise ImageError(f"cannot load image {name}: file is empty (0 bytes)")
     try:
         with path.open("rb") as fp:
-            return _decode(fp, name, max_pixels)
+            image, plain = _decode(fp, name, max_pixels)
+            if not plain:
+                return LoadedImage(image)
+            fp.seek(0)
+            return LoadedImage(image, fp.read())  # the file just decoded, from the same handle
     except OSError as exc:  # opening or reading the file itself failed
         raise ImageError(f"cannot load image {name}: {one_line(exc)}") from exc
 
 
-def _decode(fp: IO[bytes], name: str, max_pixels: int) -> Image.Image:
-    """Open from a binary stream, check the header's size, then decode the first frame."""
+def _decode(fp: IO[bytes], name: str, max_pixels: int) -> tuple[Image.Image, bool]:
+    """Open from a binary stream, check the header's size, then decode the first frame;
+    also whether the stream is a PNG that holds exactly the pixels decoded (``_plain_png``)."""
     with warnings.catch_warnings():
         # Our own max_pixels check (below, from the header) is the limit; Pillow's warning
         # would only duplicate it. Its hard DecompressionBombError is still reported.
@@ -176,6 +212,7 @@ def _decode(fp: IO[bytes], name: str, max_pixels: int) -> Image.Image:
             ) from None
         with img:
             _check_size(img.size, name, max_pixels)
+            raw = [tile[3] for tile in img.tile]  # "RGB" for 8 bits a channel, not 16
             try:
                 img.load()
             except Image.DecompressionBombError as exc:
@@ -185,7 +222,24 @@ def _decode(fp: IO[bytes], name: str, max_pixels: int) -> Image.Image:
                     f"cannot load image {name}: truncated or corrupt data ({one_line(exc)})"
                 ) from None
             # copy=True: the result must not share this (about to be closed) image's object.
-            return _finish(img, name, max_pixels, copy=True)
+            return _finish(img, name, max_pixels, copy=True), _plain_png(img, raw)
+
+
+# PNG chunks that change how the pixels look (or, EXIF, where they go) without changing them
+_PNG_LOOKS = ("transparency", "icc_profile", "gamma", "srgb", "chromaticity", "exif")
+
+
+def _plain_png(img: Image.Image, raw: list[object]) -> bool:
+    """Whether decoded ``img`` (``raw``: its tiles' raw modes before decoding) came from a PNG
+    that holds exactly its pixels: 8-bit RGB, one frame, nothing that changes their look."""
+    return (
+        img.format == "PNG"
+        and img.mode == "RGB"
+        and raw == ["RGB"]
+        and not getattr(img, "is_animated", False)
+        and not any(key in img.info for key in _PNG_LOOKS)
+        and not img.getexif()
+    )
 
 
 def _finish(img: Image.Image, name: str, max_pixels: int, *, copy: bool) -> Image.Image:

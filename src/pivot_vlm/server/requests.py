@@ -23,7 +23,7 @@ from pivot_vlm.engine.config import PivotConfig
 from pivot_vlm.engine.optimizer import OptimizerConfig
 from pivot_vlm.errors import ConfigError, ImageError
 from pivot_vlm.judges import BoxJudge, Judge, PointJudge
-from pivot_vlm.prompting.images import load_image
+from pivot_vlm.prompting.images import LoadedImage, load_source
 from pivot_vlm.prompting.templates import TEMPLATES
 from pivot_vlm.server.errors import APIError
 from pivot_vlm.spaces import ActionSpace, Arrow2D, ImagePoint
@@ -92,7 +92,9 @@ class RunRequest(_Strict):
 
 @dataclass(frozen=True)
 class RunPlan:
-    """A request made ready to run: everything checked, nothing called yet."""
+    """A request made ready to run: everything checked, nothing called yet. ``png`` is the
+    upload itself when it is a plain PNG of ``image`` (see :class:`LoadedImage`): the run's
+    trace keeps it as its input image."""
 
     instruction: str
     image: Image.Image
@@ -102,6 +104,12 @@ class RunPlan:
     truth: dict[str, list[float]] | None
     judge: Judge | None
     request: dict[str, Any]
+    png: bytes | None = None
+
+    @property
+    def source(self) -> LoadedImage:
+        """The image as a run loads it, with its PNG."""
+        return LoadedImage(self.image, self.png)
 
 
 def decode_image_field(text: str) -> bytes:
@@ -161,9 +169,11 @@ def plan(
             400, "bad_prompt",
             f"prompt must be a built-in template: {', '.join(TEMPLATES)}", "config.prompt",
         )  # fmt: skip
+    png = None
     if isinstance(image, bytes):
         try:
-            image = load_image(image)
+            loaded = load_source(image)
+            image, png = loaded.image, loaded.png
         except ImageError as exc:
             msg = str(exc).replace("<bytes>", "upload")
             raise APIError(422, "bad_image", msg, "image") from None
@@ -179,7 +189,7 @@ def plan(
         )  # fmt: skip
     return RunPlan(
         instruction, image, space, config, vlm, truth, judge,
-        req.model_dump(mode="json", exclude={"image"}) | {"vlm": vlm},
+        req.model_dump(mode="json", exclude={"image"}) | {"vlm": vlm}, png,
     )  # fmt: skip
 
 

@@ -208,7 +208,7 @@ async def run_plan(
     from pivot_vlm.engine.runner import arun
 
     result = await arun(
-        plan.image, plan.instruction, vlm, plan.space, plan.config, out_dir=folder,
+        plan.source, plan.instruction, vlm, plan.space, plan.config, out_dir=folder,
         on_call=lambda r: on_event(call_event(run_id, r), r.usage),
         ground_truth=plan.truth, live_trace=True, report=report,
     )  # fmt: skip

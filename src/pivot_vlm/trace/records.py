@@ -40,7 +40,9 @@ _CALL_IMAGES = ("instance*_iter*.*", "aggregate_iter*.*", "init_iter*.*", "conte
 @dataclass(eq=False)
 class Trace:
     """Everything a run recorded; ``answer`` is filled in when the run ends. ``context`` holds
-    the context images sent before the current view in every query, as sent (their bytes).
+    the context images sent before the current view in every query, as sent (their bytes);
+    ``source_png``, where set, a PNG file holding exactly ``source`` (the input's own, see
+    :class:`~pivot_vlm.prompting.images.LoadedImage`), written as ``input.png`` unchanged.
 
     Once ``open`` on a folder, the call lists are :class:`CallList` (records on disk, read
     back when asked: each read gives a new record object), and ``records`` a view of them."""
@@ -49,6 +51,7 @@ class Trace:
     source: Image.Image
     image_scale: float = 1.0
     context: tuple[bytes, ...] = ()
+    source_png: bytes | None = None
     iterations: list[CallRecord] = field(default_factory=list)
     aggregation_calls: list[CallRecord] = field(default_factory=list)
     init_calls: list[CallRecord] = field(default_factory=list)
@@ -204,7 +207,11 @@ class Trace:
         moved = spooled is not None and spooled != self.folder
         try:
             images = out / "images"
-            jobs: list[tuple[Image.Image | bytes, Path]] = [(self.source, images / "input.png")]
+            jobs: list[tuple[Image.Image | bytes, Path]] = []
+            if self.source_png is not None:
+                (images / "input.png").write_bytes(self.source_png)  # already its PNG
+            else:
+                jobs.append((self.source, images / "input.png"))
             if self.answer_image is not None:
                 jobs.append((self.answer_image, images / "answer.png"))
             for part in self._parts:

@@ -223,8 +223,12 @@ class Trace:
                     elif r.image_file is not None and moved:
                         assert spooled is not None
                         shutil.copyfile(spooled / r.image_file, out / r.image_file)
-            with ThreadPoolExecutor(max_workers=2) as pool:  # zlib releases the GIL
-                list(pool.map(_save_png, jobs))
+            if len(jobs) > 1:
+                with ThreadPoolExecutor(max_workers=2) as pool:  # zlib releases the GIL
+                    list(pool.map(_save_png, jobs))
+            else:
+                for job in jobs:
+                    _save_png(job)
         except OSError as exc:
             raise write_error(out, exc) from None
         path = self.write_json(out)
@@ -276,9 +280,10 @@ def _dump_trace(head: Mapping[str, Any], out: IO[bytes], *, compact: bool) -> No
             out.write(b"]")
         else:
             out.write(b"[")
-            for i, record in enumerate(value):
+            records = value.dicts() if isinstance(value, CallList) else (r.to_dict() for r in value)
+            for i, record in enumerate(records):
                 out.write(f"{comma if i else ''}{'' if compact else chr(10) + '  '}".encode())
-                out.write(dump(record.to_dict(), "\n  "))
+                out.write(dump(record, "\n  "))
             out.write(b"]" if compact else b"\n ]")
     out.write(b"}" if compact else b"\n}")
 

@@ -170,6 +170,7 @@ class CallList(CallSequence):
         self._where = array("q")  # (offset, size) per record in the spool
         self._held: dict[int, CallRecord] = {}  # records kept in memory, by position
         self._json: Spool | None = None
+        self._json_at = array("q")  # (offset, size) per record's kept text
         self._json_on = False
         self.images_on_disk = True  # no record here holds its image's bytes
         if live:
@@ -223,6 +224,7 @@ class CallList(CallSequence):
             if self._json is not None:
                 self._json.close()
                 self._json = None
+                self._json_at = array("q")
         elif not self._json_on:
             self._json_on = True
             for record in self:
@@ -232,7 +234,19 @@ class CallList(CallSequence):
         if self._json is None:
             self._json = Spool(self._spool.folder, counted=False)
         text = json.dumps(record.to_dict())
-        self._json.put(((", " if self._json.size else "") + text).encode("ascii"))
+        comma = ", " if self._json.size else ""
+        at = self._json.put((comma + text).encode("ascii"))
+        self._json_at.extend((at + len(comma), len(text)))
+
+    def dicts(self) -> Iterator[dict[str, Any]]:
+        """Each record as ``to_dict`` gives it, one at a time: read back from its kept JSON
+        text where there is one (cheaper than unpickling the record), else from the record."""
+        kept = self._json if self._json_on else None
+        for j in range(len(self)):
+            if kept is not None and 2 * j < len(self._json_at):
+                yield json.loads(kept.get(self._json_at[2 * j], self._json_at[2 * j + 1]))
+            else:
+                yield self._at(j).to_dict()
 
     def write_compact(self, out: IO[bytes]) -> None:
         """The records as trace.json's compact form writes them, comma-separated."""

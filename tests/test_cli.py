@@ -65,6 +65,7 @@ def test_run_human_output_and_default_out_dir(photo: Path, tmp_path: Path) -> No
     (folder,) = (tmp_path / "pivot-out").iterdir()
     trace = json.loads((folder / "trace.json").read_text())
     assert trace["space"]["type"] == "Arrow2D" and len(trace["aggregation_calls"]) == 1
+    assert (folder / "images" / "input.png").read_bytes() == photo.read_bytes()  # as given
 
 
 def test_vlm_from_environment_and_latency(photo: Path, tmp_path: Path) -> None:

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from PIL import Image, ImageFile
+from PIL import Image, ImageFile, PngImagePlugin
 
 from pivot_vlm.errors import ConfigError, ImageError
-from pivot_vlm.prompting.images import LoadedImage, load_image, load_source, to_rgb
+from pivot_vlm.prompting.images import LoadedImage, load_image, load_source, plain_png, to_rgb
 
 
 def _noise(size: tuple[int, int] = (64, 48), seed: int = 0) -> Image.Image:
@@ -198,8 +198,8 @@ def test_a_plain_rgb_png_comes_with_its_own_bytes(tmp_path: Path) -> None:
     again = load_source(LoadedImage(src, data))  # kept, the image copied
     assert again.png == data and again.image is not src
     assert again.image.tobytes() == src.tobytes()
-    interlaced = _save(src, tmp_path / "i.png", "PNG", interlace=True)
-    assert load_source(interlaced).png == interlaced.read_bytes()
+    tagged = _save(src, tmp_path / "s.png", "PNG", pnginfo=_chunks((b"sRGB", b"\0")))
+    assert load_source(tagged).png == tagged.read_bytes()  # sRGB: what untagged means
 
 
 def _png_16bit_rgb(width: int, height: int) -> bytes:
@@ -211,6 +211,13 @@ def _png_16bit_rgb(width: int, height: int) -> bytes:
     header = struct.pack(">IIBBBBB", width, height, 16, 2, 0, 0, 0)
     return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(rows))
             + chunk(b"IEND", b""))  # fmt: skip
+
+
+def _chunks(*chunks: tuple[bytes, bytes]) -> PngImagePlugin.PngInfo:
+    info = PngImagePlugin.PngInfo()
+    for kind, body in chunks:
+        info.add(kind, body)
+    return info
 
 
 def test_a_png_whose_file_is_not_its_pixels_comes_without_bytes(tmp_path: Path) -> None:
@@ -227,12 +234,22 @@ def test_a_png_whose_file_is_not_its_pixels_comes_without_bytes(tmp_path: Path) 
         "jpeg": _save(src, tmp_path / "j.jpg", "JPEG"),
         "animated": _save(
             src, tmp_path / "n.png", "PNG", save_all=True, append_images=[_noise(seed=1)]
-        ),  # fmt: skip
+        ),
+        "gamma": _save(src, tmp_path / "g.png", "PNG", pnginfo=_chunks((b"gAMA", b"\0\0\xb1\x8f"))),
+        "text": _save(src, tmp_path / "x.png", "PNG", pnginfo=_chunks((b"tEXt", b"Comment\0hi"))),
     }
+    plain = _save(src, tmp_path / "plain.png", "PNG").read_bytes()
+    flipped = bytearray(plain)
+    flipped[-13] ^= 0xFF  # the last IDAT's CRC (Pillow does not check it)
+    others["bad crc"] = tmp_path / "crc.png"
+    others["bad crc"].write_bytes(bytes(flipped))
+    others["after IEND"] = tmp_path / "tail.png"
+    others["after IEND"].write_bytes(plain + b"more")
     for name, path in others.items():
         loaded = load_source(path)
         assert loaded.png is None, name
         assert loaded.image.tobytes() == load_image(path).tobytes(), name
+    assert plain_png(plain, src.size) and not plain_png(plain, (1, 1))
     deep = load_source(_png_16bit_rgb(5, 4))  # decodes as 8-bit RGB; the file has 16 bits
     assert deep.image.mode == "RGB" and deep.png is None
     assert load_source(src).png is None and load_source(np.asarray(src)).png is None

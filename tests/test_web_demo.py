@@ -332,7 +332,6 @@ def test_the_page_runs_pivot_live_and_requests_nothing_outside(page_server: str,
             "return [(document.querySelector('#answer') || {}).innerText || '',"
             " [1, 2, 3].map(i => document.querySelectorAll(`#instance-${i} img`).length)];"
         )
-        counts = lambda: state()[1]  # noqa: E731
         partial = []  # gallery counts seen before the answer: the page updates as calls come
 
         def answered(_: Any) -> bool:
@@ -343,7 +342,7 @@ def test_the_page_runs_pivot_live_and_requests_nothing_outside(page_server: str,
             return done
 
         wait.until(answered)
-        wait.until(lambda _: counts() == [3, 3, 3])
+        wait.until(lambda _: state()[1] == [3, 3, 3])
         assert partial, "the galleries were filled only at the end"
         answer = text("#answer")
         assert re.search(r"(HIT|MISS) · \d+\.\d px from the truth", answer), answer

@@ -62,7 +62,7 @@ from pivot_vlm.engine.presets import preset_config
 from pivot_vlm.engine.result import PivotResult
 from pivot_vlm.engine.runner import run
 from pivot_vlm.errors import ConfigError, PivotError
-from pivot_vlm.prompting.images import DEFAULT_MAX_SIDE, load_image
+from pivot_vlm.prompting.images import DEFAULT_MAX_SIDE, load_image, load_source
 from pivot_vlm.prompting.render import MarkStyle
 from pivot_vlm.prompting.templates import (
     DEFAULT_LAYOUT,
@@ -343,7 +343,8 @@ def run_cmd(
             system_prompt=system,
             vlm_options=tuple((k, v) for k, v in options.items() if v is not None),
         )
-        img = load_image(image)
+        loaded = load_source(image)  # with the PNG itself, for the trace's input.png
+        img = loaded.image
         views = [load_image(path) for path in context or ()]  # a bad one fails before any call
         factory = _space_factory(space, origin, max_length)
         try:
@@ -363,7 +364,7 @@ def run_cmd(
             raise ConfigError("--out is the trace being replayed: give another folder")
         truth = truth_from_flags(sim_target, sim_box)
         with hold_folder(folder):
-            _execute(img, instruction, model, factory, config, folder, as_json, truth, views)
+            _execute(loaded, instruction, model, factory, config, folder, as_json, truth, views)
 
 
 def example_cmd(

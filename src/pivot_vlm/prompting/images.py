@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import io
 import os
+import struct
 import warnings
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -31,6 +33,7 @@ __all__ = [
     "downscale",
     "load_image",
     "load_source",
+    "plain_png",
     "to_rgb",
 ]
 
@@ -43,10 +46,9 @@ DEFAULT_MAX_SIDE = 1568
 
 @dataclass(frozen=True)
 class LoadedImage:
-    """An image as :func:`load_image` makes it, and ``png``: the PNG it was decoded from when
-    that file holds exactly these pixels and nothing that changes how they look (8-bit RGB,
-    one frame, no transparency, colour profile, gamma or EXIF), else None. The file can then
-    stand for the image as it is, byte for byte, without encoding the image again."""
+    """An image as :func:`load_image` makes it, and ``png``: the PNG file it was decoded from
+    when that file is exactly these pixels and nothing more (:func:`plain_png`), else None.
+    The file can then stand for the image byte for byte, without encoding it again."""
 
     image: Image.Image
     png: bytes | None = None
@@ -114,7 +116,9 @@ def _name(source: ImageSource) -> str:
 
 def _load(source: ImageSource, max_pixels: int) -> LoadedImage:
     if isinstance(source, LoadedImage):
-        return LoadedImage(_finish(source.image, "<PIL image>", max_pixels, copy=True), source.png)
+        image = _finish(source.image, "<PIL image>", max_pixels, copy=True)
+        same = source.image.mode == "RGB" and image.size == source.image.size
+        return LoadedImage(image, source.png if same else None)
     if isinstance(source, Image.Image):
         return LoadedImage(_finish(source, "<PIL image>", max_pixels, copy=True))
     if isinstance(source, np.ndarray):
@@ -123,13 +127,13 @@ def _load(source: ImageSource, max_pixels: int) -> LoadedImage:
         data = bytes(source)
         if not data:
             raise ImageError("cannot load image <bytes>: no data (0 bytes)")
-        image, plain = _decode(io.BytesIO(data), "<bytes>", max_pixels)
-        return LoadedImage(image, data if plain else None)
+        image, png = _decode(io.BytesIO(data), "<bytes>", max_pixels)
+        return LoadedImage(image, data if png and plain_png(data, image.size) else None)
     if isinstance(source, str | os.PathLike):
         return _load_path(Path(source), max_pixels)
     raise ImageError(
         f"cannot load image: unsupported source type {type(source).__name__} "
-        "(expected a path, bytes, PIL.Image.Image or numpy.ndarray)"
+        "(expected a path, bytes, PIL.Image.Image, numpy.ndarray or LoadedImage)"
     )
 
 
@@ -182,18 +186,19 @@ def _load_path(path: Path, max_pixels: int) -> LoadedImage:
         raise ImageError(f"cannot load image {name}: file is empty (0 bytes)")
     try:
         with path.open("rb") as fp:
-            image, plain = _decode(fp, name, max_pixels)
-            if not plain:
+            image, png = _decode(fp, name, max_pixels)
+            if not png:
                 return LoadedImage(image)
             fp.seek(0)
-            return LoadedImage(image, fp.read())  # the file just decoded, from the same handle
+            data = fp.read()  # the file just decoded, from the same handle
+            return LoadedImage(image, data if plain_png(data, image.size) else None)
     except OSError as exc:  # opening or reading the file itself failed
         raise ImageError(f"cannot load image {name}: {one_line(exc)}") from exc
 
 
 def _decode(fp: IO[bytes], name: str, max_pixels: int) -> tuple[Image.Image, bool]:
     """Open from a binary stream, check the header's size, then decode the first frame;
-    also whether the stream is a PNG that holds exactly the pixels decoded (``_plain_png``)."""
+    also whether the stream is a PNG."""
     with warnings.catch_warnings():
         # Our own max_pixels check (below, from the header) is the limit; Pillow's warning
         # would only duplicate it. Its hard DecompressionBombError is still reported.
@@ -212,7 +217,6 @@ def _decode(fp: IO[bytes], name: str, max_pixels: int) -> tuple[Image.Image, boo
             ) from None
         with img:
             _check_size(img.size, name, max_pixels)
-            raw = [tile[3] for tile in img.tile]  # "RGB" for 8 bits a channel, not 16
             try:
                 img.load()
             except Image.DecompressionBombError as exc:
@@ -222,24 +226,53 @@ def _decode(fp: IO[bytes], name: str, max_pixels: int) -> tuple[Image.Image, boo
                     f"cannot load image {name}: truncated or corrupt data ({one_line(exc)})"
                 ) from None
             # copy=True: the result must not share this (about to be closed) image's object.
-            return _finish(img, name, max_pixels, copy=True), _plain_png(img, raw)
+            return _finish(img, name, max_pixels, copy=True), img.format == "PNG"
 
 
-# PNG chunks that change how the pixels look (or, EXIF, where they go) without changing them
-_PNG_LOOKS = ("transparency", "icc_profile", "gamma", "srgb", "chromaticity", "exif")
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+# The ancillary chunks a plain PNG may hold: neither changes its pixels or how they are shown
+# (sRGB is what a viewer assumes of an untagged image; pHYs is the print size).
+_PNG_NEUTRAL = frozenset({b"pHYs", b"sRGB"})
 
 
-def _plain_png(img: Image.Image, raw: list[object]) -> bool:
-    """Whether decoded ``img`` (``raw``: its tiles' raw modes before decoding) came from a PNG
-    that holds exactly its pixels: 8-bit RGB, one frame, nothing that changes their look."""
-    return (
-        img.format == "PNG"
-        and img.mode == "RGB"
-        and raw == ["RGB"]
-        and not getattr(img, "is_animated", False)
-        and not any(key in img.info for key in _PNG_LOOKS)
-        and not img.getexif()
-    )
+def plain_png(data: bytes, size: tuple[int, int]) -> bool:
+    """Whether ``data`` is a well-formed PNG of ``size`` that is 8-bit RGB pixels and nothing
+    more: one frame, not interlaced, every chunk's CRC right, its compressed pixels complete,
+    nothing after IEND, and no other chunk than pHYs or sRGB (no transparency, colour profile,
+    gamma, text, EXIF or XMP). Any decoder reads such a file as the same pixels."""
+    if not data.startswith(_PNG_SIGNATURE):
+        return False
+    pos, idat, rows = len(_PNG_SIGNATURE), zlib.decompressobj(), 0
+    raw = 0  # bytes of filtered rows inflated so far
+    while pos + 12 <= len(data):
+        (length,) = struct.unpack_from(">I", data, pos)
+        kind, start = data[pos + 4 : pos + 8], pos + 8
+        end = start + length
+        if end + 4 > len(data):
+            return False
+        body = memoryview(data)[start:end]
+        if zlib.crc32(body, zlib.crc32(kind)) != struct.unpack_from(">I", data, end)[0]:
+            return False
+        pos = end + 4
+        if not rows:  # the first chunk: IHDR
+            if kind != b"IHDR" or length != 13:
+                return False
+            width, height, *rest = struct.unpack(">IIBBBBB", body)
+            if (width, height) != size or rest != [8, 2, 0, 0, 0]:
+                return False
+            rows = height * (1 + 3 * width)  # a filter byte, then RGB, per row
+        elif kind == b"IDAT":
+            try:
+                raw += len(idat.decompress(body, rows + 1 - raw))  # never more than one extra
+            except zlib.error:
+                return False
+            if idat.unconsumed_tail:
+                return False  # more pixels than the header says
+        elif kind == b"IEND":
+            return pos == len(data) and idat.eof and not idat.unused_data and raw == rows
+        elif kind not in _PNG_NEUTRAL:
+            return False
+    return False
 
 
 def _finish(img: Image.Image, name: str, max_pixels: int, *, copy: bool) -> Image.Image:

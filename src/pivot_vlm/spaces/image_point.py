@@ -45,7 +45,7 @@ class ImagePoint:
         return distance(a, b)
 
     def to_marks(self, actions: np.ndarray, labels: Sequence[int], radius: float) -> list[Mark]:
-        pts = as_actions(actions, 2).astype(float).tolist()  # Python floats, at once
+        pts = as_actions(actions, 2).tolist()  # Python floats, at once
         return [
             Mark(label=int(lab), center=(x, y), radius=radius)
             for lab, (x, y) in zip(labels, pts, strict=True)

@@ -51,7 +51,7 @@ class Trace:
     source: Image.Image
     image_scale: float = 1.0
     context: tuple[bytes, ...] = ()
-    source_png: bytes | None = None
+    source_png: bytes | None = field(default=None, repr=False)
     iterations: list[CallRecord] = field(default_factory=list)
     aggregation_calls: list[CallRecord] = field(default_factory=list)
     init_calls: list[CallRecord] = field(default_factory=list)
@@ -232,9 +232,10 @@ class Trace:
         except OSError as exc:
             raise write_error(out, exc) from None
         path = self.write_json(out)
-        for part in self._parts:
-            if isinstance(part, CallList):
-                part.keep_json(False)  # the run is written: no more live rewrites to feed
+        with self._guard():
+            for part in self._parts:
+                if isinstance(part, CallList):
+                    part.keep_json(False)  # the run is written: no more live rewrites to feed
         return path
 
     def write_json(self, folder: Path, *, compact: bool = False) -> Path:

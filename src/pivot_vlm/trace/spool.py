@@ -206,7 +206,11 @@ class CallList(CallSequence):
         else:
             self._where.extend((self._spool.put(data), len(data)))
         if self._json_on:
-            self._put_json(record)
+            try:
+                self._put_json(record)
+            except BaseException:
+                self.keep_json(False)  # kept again, all in order, when next asked for
+                raise
         if record.image:
             self.images_on_disk = False
 
@@ -241,9 +245,9 @@ class CallList(CallSequence):
     def dicts(self) -> Iterator[dict[str, Any]]:
         """Each record as ``to_dict`` gives it, one at a time: read back from its kept JSON
         text where there is one (cheaper than unpickling the record), else from the record."""
-        kept = self._json if self._json_on else None
+        kept = self._json if self._json_on and len(self._json_at) == len(self._where) else None
         for j in range(len(self)):
-            if kept is not None and 2 * j < len(self._json_at):
+            if kept is not None:
                 yield json.loads(kept.get(self._json_at[2 * j], self._json_at[2 * j + 1]))
             else:
                 yield self._at(j).to_dict()

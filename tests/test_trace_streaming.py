@@ -88,6 +88,32 @@ def test_result_trace_lists_every_call_as_a_run_without_a_folder_would(
         ]
 
 
+def test_kept_json_reads_back_as_each_records_dict_whatever_befell_it(
+    photo: Path, tmp_path: Path
+) -> None:
+    records = list(_run(photo, None).trace.iterations)
+    calls = CallList(spool.Spool(tmp_path))
+    for r in records[:3]:
+        calls.append(r)  # before any JSON is kept
+    calls.keep_json()
+    calls.append(records[3])
+    assert list(calls.dicts()) == [r.to_dict() for r in records[:4]]
+    calls.keep_json(False)
+    calls.append(records[4])
+    calls.keep_json()
+    assert list(calls.dicts()) == [r.to_dict() for r in records[:5]]
+    assert calls._json is not None
+    calls._json.close()  # the kept JSON's file fails, as a full disk would make it
+    with pytest.raises(ValueError):
+        calls.append(records[5])
+    calls.append(records[6])
+    expected = [r.to_dict() for r in records[:7]]  # the failed one's record is in
+    assert list(calls.dicts()) == expected  # from the records: no JSON kept now
+    out = io.BytesIO()
+    calls.write_compact(out)  # keeps it again, from every record, in order
+    assert json.loads(b"[" + out.getvalue() + b"]") == expected == list(calls.dicts())
+
+
 def test_the_calls_stay_readable_when_the_folder_is_gone(photo: Path, tmp_path: Path) -> None:
     result = _run(photo, tmp_path / "gone")
     shutil.rmtree(tmp_path / "gone")

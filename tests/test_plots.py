@@ -31,3 +31,21 @@ def test_plots_keep_the_legend_beside_the_axes(tmp_path: Path) -> None:
     with Image.open(out / "plots" / "distance_vs_iterations.png") as im:
         width, height = im.size
     assert width / height > 1.7  # room on the right for the legend, outside the axes
+
+
+def test_plotting_leaves_the_callers_matplotlib_alone(tmp_path: Path) -> None:
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    previous = matplotlib.get_backend()
+    plt.switch_backend("svg")  # the caller's choice, which plotting must not change
+    try:
+        p = cli(
+            "eval", "bundled:1", "--vlm", "sim", "--grid", "iterations=1,2", "--limit", "2",
+            "--out", str(tmp_path / "eval"), "--traces", "0",
+        )  # fmt: skip
+        assert p.returncode == 0, p.stderr
+        assert (tmp_path / "eval" / "plots" / "distance_vs_iterations.png").exists()
+        assert matplotlib.get_backend() == "svg" and plt.get_fignums() == []
+    finally:
+        plt.switch_backend(previous)

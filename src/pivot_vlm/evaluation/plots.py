@@ -19,15 +19,14 @@ BASELINE_STYLES = {
 LABELS = {"iterations": "iterations N", "parallel": "parallel calls E", "samples": "samples M"}
 
 
-def _pyplot():  # type: ignore[no-untyped-def]
+def _figure():  # type: ignore[no-untyped-def]
+    """A function making one figure drawn off-screen, or None without matplotlib. Figures
+    made without pyplot leave the caller's backend and pyplot's figure list alone."""
     try:
-        import matplotlib
+        from matplotlib.figure import Figure
     except ImportError:
         return None
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return lambda: Figure(figsize=(7.5, 3.8), dpi=110)
 
 
 def write_plots(
@@ -36,8 +35,8 @@ def write_plots(
     """One PNG per grid axis that varies among PIVOT configurations, with a line per
     combination of the other settings, plus the error-per-iteration curve; None without
     matplotlib (``pip install pivot-vlm[eval]``)."""
-    plt = _pyplot()
-    if plt is None:
+    figure = _figure()
+    if figure is None:
         return None
     pivot = [s for s in summaries if s.settings.get("method") == "pivot" and metric in s.metrics]
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -53,7 +52,8 @@ def write_plots(
         lines: dict[str, list[ConfigSummary]] = defaultdict(list)
         for s in pivot:
             lines[", ".join(f"{k}={s.settings.get(k)}" for k in others)].append(s)
-        fig, ax = plt.subplots(figsize=(7.5, 3.8), dpi=110)
+        fig = figure()
+        ax = fig.subplots()
         for rest, group in lines.items():
             group.sort(key=lambda s: s.settings[axis])
             xs = [s.settings[axis] for s in group]
@@ -71,19 +71,19 @@ def write_plots(
         fig.tight_layout()
         path = out_dir / f"{metric}_vs_{axis}.png"
         fig.savefig(path)
-        plt.close(fig)
         written.append(path)
-    curve = _per_iteration(plt, pivot, out_dir)
+    curve = _per_iteration(figure, pivot, out_dir)
     if curve is not None:
         written.append(curve)
     return written
 
 
-def _per_iteration(plt, pivot: Sequence[ConfigSummary], out_dir: Path) -> Path | None:  # type: ignore[no-untyped-def]
+def _per_iteration(figure, pivot: Sequence[ConfigSummary], out_dir: Path) -> Path | None:  # type: ignore[no-untyped-def]
     with_iters = [s for s in pivot if any(m.startswith("distance@") for m in s.metrics)]
     if not with_iters:
         return None
-    fig, ax = plt.subplots(figsize=(7.5, 3.8), dpi=110)
+    fig = figure()
+    ax = fig.subplots()
     for s in with_iters:
         steps = sorted((int(m.partition("@")[2]), st) for m, st in s.metrics.items() if "@" in m)
         ax.plot([i for i, _ in steps], [st.mean for _, st in steps], marker="o", label=s.label)
@@ -96,7 +96,6 @@ def _per_iteration(plt, pivot: Sequence[ConfigSummary], out_dir: Path) -> Path |
     fig.tight_layout()
     path = out_dir / "distance_per_iteration.png"
     fig.savefig(path)
-    plt.close(fig)
     return path
 
 

@@ -242,8 +242,8 @@ def plain_png(data: bytes, size: tuple[int, int]) -> bool:
     gamma, text, EXIF or XMP). Any decoder reads such a file as the same pixels."""
     if not data.startswith(_PNG_SIGNATURE):
         return False
-    pos, idat, rows = len(_PNG_SIGNATURE), zlib.decompressobj(), 0
-    raw = 0  # bytes of filtered rows inflated so far
+    pos, inflate = len(_PNG_SIGNATURE), zlib.decompressobj()
+    expected = raw = 0  # the bytes of filtered rows the header says, and inflated so far
     while pos + 12 <= len(data):
         (length,) = struct.unpack_from(">I", data, pos)
         kind, start = data[pos + 4 : pos + 8], pos + 8
@@ -254,22 +254,22 @@ def plain_png(data: bytes, size: tuple[int, int]) -> bool:
         if zlib.crc32(body, zlib.crc32(kind)) != struct.unpack_from(">I", data, end)[0]:
             return False
         pos = end + 4
-        if not rows:  # the first chunk: IHDR
+        if not expected:  # the first chunk: IHDR
             if kind != b"IHDR" or length != 13:
                 return False
             width, height, *rest = struct.unpack(">IIBBBBB", body)
             if (width, height) != size or rest != [8, 2, 0, 0, 0]:
                 return False
-            rows = height * (1 + 3 * width)  # a filter byte, then RGB, per row
+            expected = height * (1 + 3 * width)  # a filter byte, then RGB, per row
         elif kind == b"IDAT":
-            try:
-                raw += len(idat.decompress(body, rows + 1 - raw))  # never more than one extra
+            try:  # at most one byte more than the header says, however much is packed
+                raw += len(inflate.decompress(body, expected + 1 - raw))
             except zlib.error:
                 return False
-            if idat.unconsumed_tail:
+            if inflate.unconsumed_tail:
                 return False  # more pixels than the header says
         elif kind == b"IEND":
-            return pos == len(data) and idat.eof and not idat.unused_data and raw == rows
+            return pos == len(data) and inflate.eof and not inflate.unused_data and raw == expected
         elif kind not in _PNG_NEUTRAL:
             return False
     return False

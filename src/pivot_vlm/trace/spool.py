@@ -206,11 +206,7 @@ class CallList(CallSequence):
         else:
             self._where.extend((self._spool.put(data), len(data)))
         if self._json_on:
-            try:
-                self._put_json(record)
-            except BaseException:
-                self.keep_json(False)  # kept again, all in order, when next asked for
-                raise
+            self._keep(record)
         if record.image:
             self.images_on_disk = False
 
@@ -232,7 +228,16 @@ class CallList(CallSequence):
         elif not self._json_on:
             self._json_on = True
             for record in self:
-                self._put_json(record)
+                self._keep(record)
+
+    def _keep(self, record: CallRecord) -> None:
+        """Keep ``record``'s JSON text; if that fails, keep none (all kept again, in order,
+        when next asked for), so no text is ever taken for another record's."""
+        try:
+            self._put_json(record)
+        except BaseException:
+            self.keep_json(False)
+            raise
 
     def _put_json(self, record: CallRecord) -> None:
         if self._json is None:

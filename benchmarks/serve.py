@@ -46,6 +46,7 @@ from pivot_vlm.server.requests import RunPlan, RunRequest, plan
 from pivot_vlm.vlm.simulated import SimVLM
 
 W, H = 160, 120
+WARM_S = 3.0  # (b): what the extra line of run times leaves out, from the clients' start
 TARGET = (50.0, 60.0)
 
 
@@ -285,6 +286,14 @@ def summarise(name: str, done: list[tuple[float, float]], seconds: float, ideal_
         f"{statistics.median(durations):.3f} s, p99 {p99:.3f} s = {p99 / ideal_run:.2f} x the "
         f"ideal {ideal_run:g} s"
     )
+    later = [d for end, d in done if end - d >= WARM_S]  # started after the first burst
+    if later:
+        print(
+            f"      runs started after the first {WARM_S:g} s (the clients' simultaneous start "
+            f"left out; the targets count every run): {len(later)}, p50 "
+            f"{statistics.median(later):.3f} s, p99 {pct(later, 99):.3f} s = "
+            f"{pct(later, 99) / ideal_run:.2f} x"
+        )
     return rate, p99
 
 

@@ -14,7 +14,6 @@ time. :mod:`pivot_vlm.trace.reading` reads one back.
 
 from __future__ import annotations
 
-import io
 import json
 import shutil
 import threading
@@ -207,7 +206,7 @@ class Trace:
         moved = spooled is not None and spooled != self.folder
         try:
             images = out / "images"
-            jobs: list[tuple[Image.Image | bytes, Path]] = []
+            jobs: list[tuple[Image.Image, Path]] = []
             if self.source_png is not None:
                 (images / "input.png").write_bytes(self.source_png)  # already its PNG
             else:
@@ -289,8 +288,6 @@ def _dump_trace(head: Mapping[str, Any], out: IO[bytes], *, compact: bool) -> No
     out.write(b"}" if compact else b"\n}")
 
 
-def _save_png(job: tuple[Image.Image | bytes, Path]) -> None:
+def _save_png(job: tuple[Image.Image, Path]) -> None:
     image, path = job
-    if isinstance(image, bytes):
-        image = Image.open(io.BytesIO(image))
     image.save(path, compress_level=1)

@@ -20,7 +20,7 @@ from pivot_vlm import (
 )
 from pivot_vlm.engine.optimizer import OptimizerConfig
 from pivot_vlm.marks import Mark
-from pivot_vlm.spaces import distance
+from pivot_vlm.spaces import MarkCenters, distance
 
 
 def test_image_point_covers_whole_image() -> None:
@@ -132,3 +132,54 @@ def test_custom_space_runs_end_to_end() -> None:
     assert np.hypot(result.pixel[0] - target[0], result.pixel[1] - target[1]) < 20
     marks = result.trace.iterations[0].marks
     assert all(m.origin == (160.0, 230.0) and m.color is not None for m in marks)
+
+
+@pytest.mark.parametrize(
+    "space", [ImagePoint(160, 120), Arrow2D(160, 120, origin=(30, 100), max_length=90)]
+)
+def test_mark_centers_are_exactly_where_to_marks_draws(space: ActionSpace) -> None:
+    assert isinstance(space, MarkCenters)
+    actions = space.sample(np.random.default_rng(0), 50)
+    marks = space.to_marks(actions, range(50), 7.0)
+    assert space.mark_centers(actions).tolist() == [list(m.center) for m in marks]
+
+
+@dataclass(frozen=True)
+class Undeclared:
+    """A space with no ``mark_centers``: the optimiser reads its marks' centres instead."""
+
+    inner: ActionSpace
+
+    low = property(lambda self: self.inner.low)
+    high = property(lambda self: self.inner.high)
+
+    def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        return self.inner.sample(rng, n)
+
+    def clip(self, actions: np.ndarray) -> np.ndarray:
+        return self.inner.clip(actions)
+
+    def distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return self.inner.distance(a, b)
+
+    def to_marks(self, actions: np.ndarray, labels: Sequence[int], radius: float) -> list[Mark]:
+        return self.inner.to_marks(actions, labels, radius)
+
+
+@pytest.mark.parametrize("space", [ImagePoint(160, 120), Arrow2D.from_image(160, 120, "center")])
+def test_the_optimiser_proposes_the_same_candidates_with_or_without_mark_centers(
+    space: ActionSpace,
+) -> None:
+    from pivot_vlm.engine.optimizer import PivotOptimizer
+
+    proposed = []
+    for s in (space, Undeclared(space)):
+        opt = PivotOptimizer(s, image_size=(160, 120), radius=10.0, rng=np.random.default_rng(4))
+        rounds = []
+        for _ in range(4):  # 25 crowded candidates first, then refits
+            cand = opt.ask()
+            rounds.append((cand.actions.tolist(), cand.labels, cand.marks, cand.shortfall))
+            opt.tell(cand.labels[2:5])
+        proposed.append(rounds)
+    assert not isinstance(Undeclared(space), MarkCenters)
+    assert proposed[0] == proposed[1]

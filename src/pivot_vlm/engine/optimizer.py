@@ -22,7 +22,7 @@ from pivot_vlm.engine.distributions import (
 )
 from pivot_vlm.errors import ConfigError
 from pivot_vlm.marks import Mark
-from pivot_vlm.spaces.base import ActionSpace, extent
+from pivot_vlm.spaces.base import ActionSpace, MarkCenters, extent
 from pivot_vlm.validation import check_float, check_int
 
 # the first iteration's count in PivotConfig's default optimizer (docs/benchmarks.md, issue 13)
@@ -187,8 +187,7 @@ class PivotOptimizer:
         box = (0.0, 0.0, float(w), float(h)) if bounds is None else bounds
         actions, marks = self._sample_spaced(n, box, self.radius if radius is None else radius)
         labels = tuple(range(1, len(marks) + 1))
-        marks = tuple(replace(m, label=lab) for lab, m in zip(labels, marks, strict=True))
-        self._pending = Candidates(self.iteration, actions, labels, marks, n - len(marks))
+        self._pending = Candidates(self.iteration, actions, labels, tuple(marks), n - len(marks))
         return self._pending
 
     def tell(self, ranked_labels: Sequence[int]) -> Step:
@@ -241,7 +240,9 @@ class PivotOptimizer:
         Each round's draws are taken in order: a draw is kept when its mark lies inside
         ``box`` and clears every mark kept so far (by ``gap`` radii of the larger of the two).
         The distances of one round are computed at once, as a matrix, and the greedy pass over
-        it keeps exactly the draws that testing them one by one would keep."""
+        it keeps exactly the draws that testing them one by one would keep. The marks come
+        labelled 1, 2, … in the order kept; a space with :class:`MarkCenters` has marks made
+        only for the draws kept."""
         x0, y0, x1, y1 = box
         gap = self.config.gap
         kept_actions: list[np.ndarray] = []
@@ -249,12 +250,17 @@ class PivotOptimizer:
         centers = np.empty((0, 2))
         radii = np.empty(0)
         widen = 1.0
+        placed = isinstance(self.space, MarkCenters)
         for _ in range(self.config.max_tries):
             draws = self._draw(4 * n, widen)
-            marks = self.space.to_marks(draws, range(len(draws)), radius)
-            xs = np.array([float(m.center[0]) for m in marks])
-            ys = np.array([float(m.center[1]) for m in marks])
-            rs = np.array([float(m.radius) for m in marks])
+            if placed:
+                xy = self.space.mark_centers(draws)
+                xs, ys, rs = xy[:, 0], xy[:, 1], np.full(len(draws), float(radius))
+            else:
+                marks = self.space.to_marks(draws, range(len(draws)), radius)
+                xs = np.array([float(m.center[0]) for m in marks])
+                ys = np.array([float(m.center[1]) for m in marks])
+                rs = np.array([float(m.radius) for m in marks])
             ok = (x0 + rs <= xs) & (xs <= x1 - rs) & (y0 + rs <= ys) & (ys <= y1 - rs)
             if len(centers):  # clear of the marks kept in earlier rounds
                 ok &= ~_crowded(centers, radii, xs, ys, rs, gap).any(axis=1)
@@ -270,23 +276,34 @@ class PivotOptimizer:
                     continue  # too close to a draw kept earlier in this round
                 kept.append(i)
                 kept_actions.append(draws[i])
-                kept_marks.append(marks[i])
-                if len(kept_marks) == n:
-                    return np.stack(kept_actions), kept_marks
+                if not placed:
+                    kept_marks.append(replace(marks[i], label=len(kept_actions)))
+                if len(kept_actions) == n:
+                    return self._kept(kept_actions, kept_marks, radius)
                 live &= ~crowded[:, a]
             if kept:
                 centers = np.vstack([centers, np.stack([xs[kept], ys[kept]], axis=1)])
                 radii = np.append(radii, rs[kept])
             widen *= self.config.widen
-            if not kept_marks and widen > self.config.widen ** (self.config.max_tries // 2):
+            if not kept_actions and widen > self.config.widen ** (self.config.max_tries // 2):
                 widen = np.inf  # the fitted spread finds no room at all: sample uniformly
-        if not kept_marks:
+        if not kept_actions:
             w, h = self.image_size
             raise ConfigError(
                 f"no mark of radius {radius:.1f} px fits inside the {w}x{h} image; "
                 "use a smaller radius or a larger image"
             )
-        return np.stack(kept_actions), kept_marks
+        return self._kept(kept_actions, kept_marks, radius)
+
+    def _kept(
+        self, actions: list[np.ndarray], marks: list[Mark], radius: float
+    ) -> tuple[np.ndarray, list[Mark]]:
+        """The kept draws as one array, with their marks (made now for a space with
+        :class:`MarkCenters`)."""
+        stacked = np.stack(actions)
+        if marks:
+            return stacked, marks
+        return stacked, self.space.to_marks(stacked, range(1, len(actions) + 1), radius)
 
 
 def _crowded(

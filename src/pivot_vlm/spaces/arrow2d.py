@@ -99,6 +99,9 @@ class Arrow2D:
     def distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return distance(a, b)
 
+    def mark_centers(self, actions: np.ndarray) -> np.ndarray:
+        return np.asarray(self.origin, float) + as_actions(actions, 2)
+
     def to_marks(self, actions: np.ndarray, labels: Sequence[int], radius: float) -> list[Mark]:
         ox, oy = self.origin
         return [

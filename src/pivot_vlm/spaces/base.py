@@ -6,7 +6,9 @@ prompt: ``to_marks`` says where each action is drawn on the image. The optimiser
 refits in action coordinates; only ``to_marks`` knows about pixels; ``distance`` is how
 answers are compared (evaluations score with it). A new space needs these six members and
 nothing else in the package changes; one that can map a pixel back to an action also
-implements :class:`PixelSpace`.
+implements :class:`PixelSpace`, and one that can say where its marks sit without drawing
+them implements :class:`MarkCenters` (the optimiser then builds marks only for the actions
+it keeps).
 """
 
 from __future__ import annotations
@@ -78,3 +80,14 @@ def as_actions(actions: np.ndarray | Sequence[Sequence[float]], dim: int) -> np.
 def extent(space: ActionSpace) -> np.ndarray:
     """Size of the space's bounding box along each dimension."""
     return np.asarray(space.high, float) - np.asarray(space.low, float)
+
+
+@runtime_checkable
+class MarkCenters(Protocol):
+    """A space whose marks' centres can be computed for many actions at once: for every
+    ``actions``, ``labels`` and ``radius``, ``to_marks`` gives marks centred exactly at
+    these points (the same floats) with radius ``radius``."""
+
+    def mark_centers(self, actions: np.ndarray) -> np.ndarray:
+        """Where each action's mark sits, shape (n, 2) pixels."""
+        ...

@@ -44,6 +44,9 @@ class ImagePoint:
     def distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return distance(a, b)
 
+    def mark_centers(self, actions: np.ndarray) -> np.ndarray:
+        return as_actions(actions, 2)
+
     def to_marks(self, actions: np.ndarray, labels: Sequence[int], radius: float) -> list[Mark]:
         pts = as_actions(actions, 2).tolist()  # Python floats, at once
         return [

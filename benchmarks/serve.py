@@ -8,9 +8,14 @@ a small image) sequentially: through the server (POST /v1/runs, wait=true) and i
 
 (b) targets: runs per second ≥ 90 % of the ideal, p99 run time ≤ 1.3 × the ideal (3
 latencies). ``--clients`` clients, each running one run after another (3 iterations × 3
-instances, ``--latency`` simulated) for ``--seconds``; the ideal is
-``clients / (iterations × latency)`` runs a second. The same load is then run in-process
-(the library alone, writing the same folders) for comparison, in one process and split over
+instances, ``--latency`` simulated, ±20 % jitter) for ``--seconds``; the ideal is
+``clients / (iterations × latency)`` runs a second. The clients start one after another over
+one ideal run (they arrive at the ideal rate, as a fleet already at work does), and every
+run counts: the rate is each client's runs over the time it spent on them, summed over the
+clients (runs ended in a fixed window would also count the first runs' fill, when nobody can
+have finished yet); the p99 is over all runs. A burst of ``--clients`` runs posted at the same
+instant is measured on its own afterwards. The same load is then run in-process (the library
+alone, writing the same folders) for comparison, in one process and split over
 ``--processes`` processes (what worker processes would give on the machine).
 
 (c) target: the server's resident memory flat across 1,000 runs (``--memory-runs``, 8
@@ -46,7 +51,6 @@ from pivot_vlm.server.requests import RunPlan, RunRequest, plan
 from pivot_vlm.vlm.simulated import SimVLM
 
 W, H = 160, 120
-WARM_S = 3.0  # (b): what the extra line of run times leaves out, from the clients' start
 TARGET = (50.0, 60.0)
 
 
@@ -218,82 +222,96 @@ def part_a(runs: int) -> None:
 # --- (b) load ---------------------------------------------------------------------------------
 
 
-async def part_b_clients(
-    url: str, body: dict, clients: int, seconds: float, pid: int
-) -> tuple[list[tuple[float, float]], list[tuple[int, float]], int]:
-    done: list[tuple[float, float]] = []  # (end since start, duration)
-    memory: list[tuple[int, float]] = []
-    failures = 0
-    limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
-    async with httpx.AsyncClient(base_url=url, timeout=120, limits=limits) as http:
-        start = time.perf_counter()
-        deadline = start + seconds
-
-        async def client() -> None:
-            nonlocal failures
-            while time.perf_counter() < deadline:
-                t0 = time.perf_counter()
-                r = await http.post("/v1/runs", json=body)
-                t1 = time.perf_counter()
-                if r.status_code != 200 or r.json()["status"] != "done":
-                    failures += 1
-                    continue
-                done.append((t1 - start, t1 - t0))
-                if len(done) % 100 == 0:
-                    memory.append((len(done), tree_rss_mib(pid)))
-
-        await asyncio.gather(*(client() for _ in range(clients)))
-    return done, memory, failures
+# (b): each run's client, start and end (seconds since the load began)
+Done = list[tuple[int, float, float]]
 
 
-async def library_load(
-    image: bytes, clients: int, seconds: float, latency: float, folder: Path, iterations: int
-) -> list[tuple[float, float]]:
-    """The same load without the server: ``clients`` loops of ``arun`` in one event loop,
-    each writing its run folder as the server does."""
-    same = same_run(request(image, iterations=iterations))
-    done: list[tuple[float, float]] = []
+async def ramped(clients: int, ideal_run: float, seconds: float, one_run: Callable) -> Done:
+    """``clients`` loops of ``await one_run(c)`` (True when the run succeeded), the c-th
+    starting ``c × ideal_run / clients`` after the first and running for ``seconds``."""
+    done: Done = []
     start = time.perf_counter()
-    deadline = start + seconds
 
     async def client(c: int) -> None:
-        vlm = SimVLM(same.judge, "default", seed=0, latency_s=latency)
-        i = 0
+        await asyncio.sleep(c * ideal_run / clients)
+        deadline = time.perf_counter() + seconds
         while time.perf_counter() < deadline:
             t0 = time.perf_counter()
-            await arun(
-                image, "the red cup", vlm, same.space, same.config, out_dir=folder / f"c{c}-{i}",
-                ground_truth={"point": list(TARGET)}, live_trace=True, report=False,
-            )  # fmt: skip
-            t1 = time.perf_counter()
-            done.append((t1 - start, t1 - t0))
-            i += 1
+            if await one_run(c):
+                done.append((c, t0 - start, time.perf_counter() - start))
 
     await asyncio.gather(*(client(c) for c in range(clients)))
     return done
 
 
-def summarise(name: str, done: list[tuple[float, float]], seconds: float, ideal_run: float,
-              ideal_rate: float) -> tuple[float, float]:  # fmt: skip
+async def part_b_clients(
+    url: str, body: dict, clients: int, seconds: float, ideal_run: float, pid: int
+) -> tuple[Done, list[tuple[int, float]], int, list[float]]:
+    """The ramped load through HTTP, then a burst of ``clients`` runs posted at once: the
+    load's runs, RSS samples, failures and the burst's run times."""
+    memory: list[tuple[int, float]] = []
+    failures = finished = 0
+    limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
+    async with httpx.AsyncClient(base_url=url, timeout=120, limits=limits) as http:
+
+        async def one_run(_: int) -> bool:
+            nonlocal failures, finished
+            r = await http.post("/v1/runs", json=body)
+            if r.status_code != 200 or r.json()["status"] != "done":
+                failures += 1
+                return False
+            finished += 1
+            if finished % 100 == 0:
+                memory.append((finished, tree_rss_mib(pid)))
+            return True
+
+        done = await ramped(clients, ideal_run, seconds, one_run)
+
+        async def timed() -> float:
+            t0 = time.perf_counter()
+            assert await one_run(0)
+            return time.perf_counter() - t0
+
+        burst = await asyncio.gather(*(timed() for _ in range(clients)))
+    return done, memory, failures, list(burst)
+
+
+async def library_load(
+    image: bytes, clients: int, seconds: float, latency: float, folder: Path, iterations: int
+) -> Done:
+    """The same load without the server: ``clients`` loops of ``arun`` in one event loop,
+    each writing its run folder as the server does."""
+    same = same_run(request(image, iterations=iterations))
+    vlms = [SimVLM(same.judge, "default", seed=0, latency_s=latency) for _ in range(clients)]
+    count = [0] * clients
+
+    async def one_run(c: int) -> bool:
+        count[c] += 1
+        await arun(
+            image, "the red cup", vlms[c], same.space, same.config,
+            out_dir=folder / f"c{c}-{count[c]}", ground_truth={"point": list(TARGET)},
+            live_trace=True, report=False,
+        )  # fmt: skip
+        return True
+
+    return await ramped(clients, iterations * latency, seconds, one_run)
+
+
+def summarise(name: str, done: Done, ideal_run: float, ideal_rate: float) -> tuple[float, float]:
     """Print the load's rate and run times; returns (runs per second, p99 run time)."""
-    in_window = sum(1 for end, _ in done if end <= seconds)
-    rate = in_window / seconds
-    durations = [d for _, d in done]
+    spans: dict[int, list[float]] = {}
+    for c, t0, t1 in done:
+        first, last, n = spans.get(c, [t0, t1, 0])
+        spans[c] = [min(first, t0), max(last, t1), n + 1]
+    rate = sum(n / (last - first) for first, last, n in spans.values())
+    durations = [t1 - t0 for _, t0, t1 in done]
     p99 = pct(durations, 99)
     print(
         f"    {name}: {rate:.2f} runs/s = {100 * rate / ideal_rate:.1f} % of the ideal "
-        f"{ideal_rate:.2f} ({in_window} runs in {seconds:g} s); run time p50 "
+        f"{ideal_rate:.2f} ({len(done)} runs by {len(spans)} clients); run time p50 "
         f"{statistics.median(durations):.3f} s, p99 {p99:.3f} s = {p99 / ideal_run:.2f} x the "
         f"ideal {ideal_run:g} s"
     )
-    later = [d for end, d in done if end - d >= WARM_S]  # started after the first burst
-    if later:
-        print(
-            f"      runs started after the first {WARM_S:g} s (the clients' simultaneous start "
-            f"left out; the targets count every run): {len(later)}, p50 "
-            f"{statistics.median(later):.3f} s, p99 {pct(later, 99):.3f} s = "
-            f"{pct(later, 99) / ideal_run:.2f} x"
-        )
     return rate, p99
 
 
@@ -306,19 +324,24 @@ def server_load(
     try:
         time.sleep(3.0 if workers else 0.0)  # the workers start in the background
         rss0, cpu0, mine = tree_rss_mib(proc.pid), tree_cpu_s(proc.pid), time.process_time()
-        done, memory, failures = asyncio.run(part_b_clients(url, body, clients, seconds, proc.pid))
+        done, memory, failures, burst = asyncio.run(
+            part_b_clients(url, body, clients, seconds, ideal_run, proc.pid)
+        )
         rss_end, cpu = tree_rss_mib(proc.pid), tree_cpu_s(proc.pid) - cpu0
         mine = time.process_time() - mine
     finally:
         stop_server(proc)
+    runs = len(done) + len(burst)
     name = f"server, {workers} worker processes" if workers else "server, no workers"
-    rate, p99 = summarise(name, done, seconds, ideal_run, ideal_rate)
-    per_run = cpu / max(1, len(done)) * 1e3
+    rate, p99 = summarise(name, done, ideal_run, ideal_rate)
     print(f"      failed {failures}; the server{' and its workers' if workers else ''} used "
-          f"{cpu:.1f} s of CPU = {per_run:.1f} ms a run; the clients {mine:.1f} s = "
-          f"{mine / max(1, len(done)) * 1e3:.1f} ms a run")  # fmt: skip
+          f"{cpu:.1f} s of CPU = {cpu / runs * 1e3:.1f} ms a run; the clients {mine:.1f} s = "
+          f"{mine / runs * 1e3:.1f} ms a run")  # fmt: skip
     print(f"      targets: rate >= 90 %: {'met' if rate >= 0.9 * ideal_rate else 'MISSED'}; "
           f"p99 <= 1.3 x: {'met' if p99 <= 1.3 * ideal_run else 'MISSED'}")  # fmt: skip
+    print(f"      then {len(burst)} runs posted at the same instant: p50 "
+          f"{statistics.median(burst):.3f} s, max {max(burst):.3f} s = "
+          f"{max(burst) / ideal_run:.2f} x the ideal")  # fmt: skip
     shown = ", ".join(f"{n}: {m:.0f}" for n, m in memory[:: max(1, len(memory) // 6)])
     print(f"      RSS MiB (the server process{' and its workers' if workers else ''}): at start "
           f"{rss0:.0f}; after N runs {shown}; end {rss_end:.0f}")  # fmt: skip
@@ -367,8 +390,9 @@ def part_b(
     body = request(image, iterations=iterations)
     ideal_run = iterations * latency
     ideal_rate = clients / ideal_run
-    print(f"(b) {clients} clients x {seconds:g} s, {iterations} iterations x 3 instances, "
-          f"sim latency {latency:g} s (±20 % jitter), {W}x{H} PNG")  # fmt: skip
+    print(f"(b) {clients} clients x {seconds:g} s each (started over {ideal_run:g} s), "
+          f"{iterations} iterations x 3 instances, sim latency {latency:g} s (±20 % jitter), "
+          f"{W}x{H} PNG")  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         for n, count in enumerate(sorted({0, workers})):
             data = Path(tmp) / f"data{n}"
@@ -378,20 +402,20 @@ def part_b(
             library_load(image, clients, seconds, latency, Path(tmp) / "lib", iterations)
         )
         per_run = (time.process_time() - c0) / max(1, len(lib)) * 1e3
-        summarise("library", lib, seconds, ideal_run, ideal_rate)
+        summarise("library", lib, ideal_run, ideal_rate)
         print(f"      (the same load in-process, no server: {per_run:.1f} ms of CPU a run)")
         if processes > 1:
             split, cpu = library_processes(
                 clients, seconds, latency, Path(tmp) / "split", iterations, processes
             )
-            summarise(f"library, {processes} processes", split, seconds, ideal_run, ideal_rate)
+            summarise(f"library, {processes} processes", split, ideal_run, ideal_rate)
             print(f"      (the same load split over {processes} processes of "
                   f"{clients // processes} loops each: {cpu:.1f} ms of CPU a run)")  # fmt: skip
 
 
 def library_processes(
     clients: int, seconds: float, latency: float, folder: Path, iterations: int, processes: int
-) -> tuple[list[tuple[float, float]], float]:
+) -> tuple[Done, float]:
     """``library_load`` in ``processes`` processes at once, ``clients // processes`` loops
     each: what running the runs in worker processes would give on this machine."""
     args = [sys.executable, __file__, "--seconds", str(seconds), "--latency", str(latency),
@@ -401,12 +425,12 @@ def library_processes(
         subprocess.Popen([*args, str(folder / f"p{i}")], stdout=subprocess.PIPE, text=True)
         for i in range(processes)
     ]
-    done: list[tuple[float, float]] = []
+    done: Done = []
     cpu = runs = 0.0
-    for proc in procs:
+    for i, proc in enumerate(procs):
         out, _ = proc.communicate()
         got = json.loads(out.strip().splitlines()[-1])
-        done += [tuple(x) for x in got["done"]]
+        done += [(c + i * clients, t0, t1) for c, t0, t1 in got["done"]]
         cpu += got["cpu_s"]
         runs += len(got["done"])
     return done, cpu / max(1.0, runs) * 1e3

@@ -291,7 +291,7 @@ def test_ray_executor_with_a_local_instance_matches_the_local_one(tmp_path: Path
     pixels = {}
     for name, executor in (
         ("local", None),
-        ("ray", RayExecutor("sim:default", init_kwargs={"num_cpus": 2})),
+        ("ray", RayExecutor("sim:default", init_kwargs={"num_cpus": 1})),
     ):
         try:
             with ResultStore(tmp_path / f"{name}.sqlite") as store:

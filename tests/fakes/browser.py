@@ -36,7 +36,7 @@ FLAGS = (
     "--disable-sync",
     "--disable-extensions",
     "--disable-default-apps",
-    "--window-size=1400,2400",
+    "--window-size=1280,1400",  # the page fits; a larger one costs Chromium more to paint
 )
 
 

@@ -264,7 +264,7 @@ class SimArrowVLM:
     def _lookup(self, part: ImagePart) -> ArrowItem | None:
         try:
             with Image.open(io.BytesIO(part.data)) as img:
-                return self._items.get(image_key(img.convert("RGB")))
+                return self._items.get(image_key(img))
         except (UnidentifiedImageError, OSError, ValueError):
             return None
 

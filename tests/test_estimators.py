@@ -20,7 +20,7 @@ def test_distance_at_the_last_iteration_is_the_final_distance(
 ) -> None:
     out = tmp_path / "eval"
     p = cli(
-        "eval", "bundled:3", "--vlm", "sim:default", "--grid", "iterations=1,3",
+        "eval", "bundled:3", "--limit", "6", "--vlm", "sim:default", "--grid", "iterations=1,3",
         "parallel=1,3", f"aggregate={aggregate}", "--out", str(out), "--traces", "0",
     )  # fmt: skip
     assert p.returncode == 0, p.stderr

@@ -22,7 +22,7 @@ def test_the_grid_puts_baselines_after_every_pivot_configuration() -> None:
 def test_the_table_rows_follow_that_order(tmp_path: Path) -> None:
     out = tmp_path / "eval"
     p = cli(
-        "eval", "bundled:2", "--vlm", "sim", "--grid", "iterations=1,3",
+        "eval", "bundled:2", "--limit", "2", "--vlm", "sim", "--grid", "iterations=1,3",
         "--grid", "method=pivot,text", "--out", str(out), "--traces", "0",
     )  # fmt: skip
     assert p.returncode == 0, p.stderr

@@ -5,6 +5,7 @@ error:``; a UTF-8 BOM and CRLF line ends are accepted."""
 from __future__ import annotations
 
 import json
+import shutil
 import sqlite3
 from pathlib import Path
 
@@ -126,17 +127,25 @@ def test_a_prompt_file_or_price_file_with_an_invalid_byte(tmp_path: Path) -> Non
 # --- a results store edited by hand ------------------------------------------------------------
 
 
-@pytest.fixture
-def evaluated(tmp_path: Path) -> tuple[Path, Path]:
-    """A finished evaluation (2 examples, pivot and random): its manifest and folder."""
-    _folder(tmp_path)
-    m = tmp_path / "m.jsonl"
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """A finished evaluation (2 examples, pivot and random): its manifest and folder, made
+    once; tests edit copies of the folder."""
+    root = _folder(tmp_path_factory.mktemp("evaluated"))
+    m = root / "m.jsonl"
     m.write_bytes(b"\n".join(_lines(ROWS)) + b"\n")
-    out = tmp_path / "ev"
+    out = root / "ev"
     p = cli("eval", str(m), "--vlm", "sim:perfect", "--grid", "iterations=1",
             "method=pivot,random", "--out", str(out), "--traces", "0")  # fmt: skip
     assert p.returncode == 0, p.stderr
     return m, out
+
+
+@pytest.fixture
+def evaluated(finished: tuple[Path, Path], tmp_path: Path) -> tuple[Path, Path]:
+    """A copy of the finished evaluation's folder, this test's to edit."""
+    m, out = finished
+    return m, Path(shutil.copytree(out, tmp_path / "ev"))
 
 
 EDITS = [

@@ -267,13 +267,12 @@ async def part_b_clients(
 
         done = await ramped(clients, ideal_run, seconds, one_run)
 
-        async def timed() -> float:
+        async def timed() -> float | None:
             t0 = time.perf_counter()
-            assert await one_run(0)
-            return time.perf_counter() - t0
+            return time.perf_counter() - t0 if await one_run(0) else None  # failures counted
 
         burst = await asyncio.gather(*(timed() for _ in range(clients)))
-    return done, memory, failures, list(burst)
+    return done, memory, failures, [t for t in burst if t is not None]
 
 
 async def library_load(
@@ -339,9 +338,10 @@ def server_load(
           f"{mine / runs * 1e3:.1f} ms a run")  # fmt: skip
     print(f"      targets: rate >= 90 %: {'met' if rate >= 0.9 * ideal_rate else 'MISSED'}; "
           f"p99 <= 1.3 x: {'met' if p99 <= 1.3 * ideal_run else 'MISSED'}")  # fmt: skip
-    print(f"      then {len(burst)} runs posted at the same instant: p50 "
-          f"{statistics.median(burst):.3f} s, max {max(burst):.3f} s = "
-          f"{max(burst) / ideal_run:.2f} x the ideal")  # fmt: skip
+    if burst:
+        print(f"      then {clients} runs posted at the same instant ({len(burst)} done): p50 "
+              f"{statistics.median(burst):.3f} s, max {max(burst):.3f} s = "
+              f"{max(burst) / ideal_run:.2f} x the ideal")  # fmt: skip
     shown = ", ".join(f"{n}: {m:.0f}" for n, m in memory[:: max(1, len(memory) // 6)])
     print(f"      RSS MiB (the server process{' and its workers' if workers else ''}): at start "
           f"{rss0:.0f}; after N runs {shown}; end {rss_end:.0f}")  # fmt: skip

@@ -8,7 +8,8 @@ a small image) sequentially: through the server (POST /v1/runs, wait=true) and i
 
 (b) targets: runs per second ≥ 90 % of the ideal, p99 run time ≤ 1.3 × the ideal (3
 latencies). ``--clients`` clients, each running one run after another (3 iterations × 3
-instances, ``--latency`` simulated, ±20 % jitter) for ``--seconds``; the ideal is
+instances, ``--latency`` simulated; the simulator's ±20 % jitter is a function of the request,
+so every run of the benchmark has the same latencies) for ``--seconds``; the ideal is
 ``clients / (iterations × latency)`` runs a second. The clients start one after another over
 one ideal run (they arrive at the ideal rate, as a fleet already at work does), and every
 run counts: the rate is each client's runs over the time it spent on them, summed over the
@@ -227,8 +228,9 @@ Done = list[tuple[int, float, float]]
 
 
 async def ramped(clients: int, ideal_run: float, seconds: float, one_run: Callable) -> Done:
-    """``clients`` loops of ``await one_run(c)`` (True when the run succeeded), the c-th
-    starting ``c × ideal_run / clients`` after the first and running for ``seconds``."""
+    """``clients`` loops of ``await one_run(c)`` (the time its answer came, or None when the
+    run failed), the c-th starting ``c × ideal_run / clients`` after the first and running
+    for ``seconds``."""
     done: Done = []
     start = time.perf_counter()
 
@@ -237,8 +239,8 @@ async def ramped(clients: int, ideal_run: float, seconds: float, one_run: Callab
         deadline = time.perf_counter() + seconds
         while time.perf_counter() < deadline:
             t0 = time.perf_counter()
-            if await one_run(c):
-                done.append((c, t0 - start, time.perf_counter() - start))
+            if (t1 := await one_run(c)) is not None:
+                done.append((c, t0 - start, t1 - start))
 
     await asyncio.gather(*(client(c) for c in range(clients)))
     return done
@@ -246,33 +248,35 @@ async def ramped(clients: int, ideal_run: float, seconds: float, one_run: Callab
 
 async def part_b_clients(
     url: str, body: dict, clients: int, seconds: float, ideal_run: float, pid: int
-) -> tuple[Done, list[tuple[int, float]], int, list[float]]:
+) -> tuple[Done, list[tuple[int, float]], int, list[float | None]]:
     """The ramped load through HTTP, then a burst of ``clients`` runs posted at once: the
-    load's runs, RSS samples, failures and the burst's run times."""
+    load's runs, RSS samples, the load's failures and the burst's run times (None: failed)."""
     memory: list[tuple[int, float]] = []
     failures = finished = 0
     limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
     async with httpx.AsyncClient(base_url=url, timeout=120, limits=limits) as http:
 
-        async def one_run(_: int) -> bool:
+        async def one_run(_: int) -> float | None:
             nonlocal failures, finished
             r = await http.post("/v1/runs", json=body)
+            answered = time.perf_counter()  # before reading the JSON and sampling memory
             if r.status_code != 200 or r.json()["status"] != "done":
                 failures += 1
-                return False
+                return None
             finished += 1
             if finished % 100 == 0:
                 memory.append((finished, tree_rss_mib(pid)))
-            return True
+            return answered
 
         done = await ramped(clients, ideal_run, seconds, one_run)
+        load_failures = failures
 
         async def timed() -> float | None:
             t0 = time.perf_counter()
-            return time.perf_counter() - t0 if await one_run(0) else None  # failures counted
+            return None if (t1 := await one_run(0)) is None else t1 - t0
 
         burst = await asyncio.gather(*(timed() for _ in range(clients)))
-    return done, memory, failures, [t for t in burst if t is not None]
+    return done, memory, load_failures, list(burst)
 
 
 async def library_load(
@@ -284,20 +288,24 @@ async def library_load(
     vlms = [SimVLM(same.judge, "default", seed=0, latency_s=latency) for _ in range(clients)]
     count = [0] * clients
 
-    async def one_run(c: int) -> bool:
+    async def one_run(c: int) -> float:
         count[c] += 1
         await arun(
             image, "the red cup", vlms[c], same.space, same.config,
             out_dir=folder / f"c{c}-{count[c]}", ground_truth={"point": list(TARGET)},
             live_trace=True, report=False,
         )  # fmt: skip
-        return True
+        return time.perf_counter()
 
     return await ramped(clients, iterations * latency, seconds, one_run)
 
 
 def summarise(name: str, done: Done, ideal_run: float, ideal_rate: float) -> tuple[float, float]:
-    """Print the load's rate and run times; returns (runs per second, p99 run time)."""
+    """Print the load's rate and run times; returns (runs per second, p99 run time). The rate
+    is the sum over the clients of 1 / their mean time a run: a closed loop's throughput."""
+    if not done:
+        print(f"    {name}: no run finished")
+        return 0.0, float("inf")
     spans: dict[int, list[float]] = {}
     for c, t0, t1 in done:
         first, last, n = spans.get(c, [t0, t1, 0])
@@ -331,6 +339,7 @@ def server_load(
     finally:
         stop_server(proc)
     runs = len(done) + len(burst)
+    timed = [t for t in burst if t is not None]
     name = f"server, {workers} worker processes" if workers else "server, no workers"
     rate, p99 = summarise(name, done, ideal_run, ideal_rate)
     print(f"      failed {failures}; the server{' and its workers' if workers else ''} used "
@@ -338,10 +347,9 @@ def server_load(
           f"{mine / runs * 1e3:.1f} ms a run")  # fmt: skip
     print(f"      targets: rate >= 90 %: {'met' if rate >= 0.9 * ideal_rate else 'MISSED'}; "
           f"p99 <= 1.3 x: {'met' if p99 <= 1.3 * ideal_run else 'MISSED'}")  # fmt: skip
-    if burst:
-        print(f"      then {clients} runs posted at the same instant ({len(burst)} done): p50 "
-              f"{statistics.median(burst):.3f} s, max {max(burst):.3f} s = "
-              f"{max(burst) / ideal_run:.2f} x the ideal")  # fmt: skip
+    print(f"      then {clients} runs posted at the same instant, {len(burst) - len(timed)} "
+          "failed" + (f"; p50 {statistics.median(timed):.3f} s, max {max(timed):.3f} s = "
+                      f"{max(timed) / ideal_run:.2f} x the ideal" if timed else ""))  # fmt: skip
     shown = ", ".join(f"{n}: {m:.0f}" for n, m in memory[:: max(1, len(memory) // 6)])
     print(f"      RSS MiB (the server process{' and its workers' if workers else ''}): at start "
           f"{rss0:.0f}; after N runs {shown}; end {rss_end:.0f}")  # fmt: skip
@@ -391,7 +399,8 @@ def part_b(
     ideal_run = iterations * latency
     ideal_rate = clients / ideal_run
     print(f"(b) {clients} clients x {seconds:g} s each (started over {ideal_run:g} s), "
-          f"{iterations} iterations x 3 instances, sim latency {latency:g} s (±20 % jitter), "
+          f"{iterations} iterations x 3 instances, sim latency {latency:g} s (±20 % jitter, "
+          "the same in every run), "
           f"{W}x{H} PNG")  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         for n, count in enumerate(sorted({0, workers})):

@@ -20,14 +20,14 @@ def test_distance_at_the_last_iteration_is_the_final_distance(
 ) -> None:
     out = tmp_path / "eval"
     p = cli(
-        "eval", "bundled:3", "--limit", "6", "--vlm", "sim:default", "--grid", "iterations=1,3",
+        "eval", "bundled:3", "--sample", "6", "--vlm", "sim:default", "--grid", "iterations=1,3",
         "parallel=1,3", f"aggregate={aggregate}", "--out", str(out), "--traces", "0",
     )  # fmt: skip
     assert p.returncode == 0, p.stderr
     with sqlite3.connect(out / "results.sqlite") as db:
         rows = db.execute("SELECT config, metrics FROM results WHERE status = 'ok'").fetchall()
         settings = dict(db.execute("SELECT key, settings FROM configs").fetchall())
-    assert rows
+    assert len(rows) == 6 * 4  # every example under every configuration
     for config, metrics in rows:
         n = json.loads(settings[config]).get("iterations", 3)
         m = json.loads(metrics)

@@ -167,19 +167,36 @@ class Undeclared:
 
 
 @pytest.mark.parametrize("space", [ImagePoint(160, 120), Arrow2D.from_image(160, 120, "center")])
+@pytest.mark.parametrize("radius", [10.0, 25.0])  # 25: the first round cannot place them all
 def test_the_optimiser_proposes_the_same_candidates_with_or_without_mark_centers(
-    space: ActionSpace,
+    space: ActionSpace, radius: float
 ) -> None:
     from pivot_vlm.engine.optimizer import PivotOptimizer
 
+    config = OptimizerConfig(init_samples=25)
     proposed = []
     for s in (space, Undeclared(space)):
-        opt = PivotOptimizer(s, image_size=(160, 120), radius=10.0, rng=np.random.default_rng(4))
+        opt = PivotOptimizer(
+            s, image_size=(160, 120), radius=radius, config=config, rng=np.random.default_rng(4)
+        )
         rounds = []
-        for _ in range(4):  # 25 crowded candidates first, then refits
+        for _ in range(4):  # 25 candidates first, then refits
             cand = opt.ask()
             rounds.append((cand.actions.tolist(), cand.labels, cand.marks, cand.shortfall))
             opt.tell(cand.labels[2:5])
         proposed.append(rounds)
     assert not isinstance(Undeclared(space), MarkCenters)
     assert proposed[0] == proposed[1]
+    if radius == 25.0:
+        assert proposed[0][0][3] > 0  # a shortfall: the search ran out of room, both ways
+
+
+@pytest.mark.parametrize("space", [ImagePoint(160, 120), Undeclared(ImagePoint(160, 120))])
+def test_no_room_for_a_mark_is_the_same_error_with_or_without_mark_centers(
+    space: ActionSpace,
+) -> None:
+    from pivot_vlm.engine.optimizer import PivotOptimizer
+
+    opt = PivotOptimizer(space, image_size=(160, 120), radius=90.0, rng=np.random.default_rng(0))
+    with pytest.raises(ConfigError, match="no mark of radius 90.0 px fits inside the 160x120"):
+        opt.ask()

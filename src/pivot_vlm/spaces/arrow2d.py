@@ -104,12 +104,8 @@ class Arrow2D:
 
     def to_marks(self, actions: np.ndarray, labels: Sequence[int], radius: float) -> list[Mark]:
         ox, oy = self.origin
+        tips = self.mark_centers(actions).tolist()  # where mark_centers says, by construction
         return [
-            Mark(
-                label=int(lab),
-                center=(ox + float(dx), oy + float(dy)),
-                radius=radius,
-                origin=(ox, oy),
-            )
-            for lab, (dx, dy) in zip(labels, as_actions(actions, 2), strict=True)
+            Mark(label=int(lab), center=(x, y), radius=radius, origin=(ox, oy))
+            for lab, (x, y) in zip(labels, tips, strict=True)
         ]

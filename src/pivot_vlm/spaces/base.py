@@ -86,7 +86,8 @@ def extent(space: ActionSpace) -> np.ndarray:
 class MarkCenters(Protocol):
     """A space whose marks' centres can be computed for many actions at once: for every
     ``actions``, ``labels`` and ``radius``, ``to_marks`` gives marks centred exactly at
-    these points (the same floats) with radius ``radius``."""
+    these points (the same floats) with radius ``radius``, each mark a function of its own
+    action alone (the optimiser makes the marks of the draws it keeps in a later call)."""
 
     def mark_centers(self, actions: np.ndarray) -> np.ndarray:
         """Where each action's mark sits, shape (n, 2) pixels."""

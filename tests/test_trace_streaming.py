@@ -21,6 +21,7 @@ from pivot_vlm.engine.runner import arun
 from pivot_vlm.trace import reading, spool
 from pivot_vlm.trace.call import CallRecord
 from pivot_vlm.trace.reading import TraceScan, load_trace, scan_trace
+from pivot_vlm.trace.records import trace_text
 from pivot_vlm.trace.report import render_report, write_report
 from pivot_vlm.trace.schema import CALL_LISTS
 from pivot_vlm.trace.spool import CallList
@@ -41,14 +42,17 @@ def test_the_streamed_trace_json_is_what_json_dumps_of_to_dict_gives(
     assert all(isinstance(getattr(trace, k), CallList) for k in CALL_LISTS)
     assert [len(trace.init_calls), len(trace.aggregation_calls)] == [1, 1]
     text = (tmp_path / "trace.json").read_text(encoding="utf-8")
-    assert text == json.dumps(trace.to_dict(), indent=1)
+    assert text == trace_text(trace.to_dict())
     assert load_trace(tmp_path) == json.loads(text)
+    lines = [json.loads(t.rstrip(",")) for t in text.splitlines() if t.startswith("  {")]
+    assert lines == [c for k in CALL_LISTS for c in json.loads(text)[k]]  # a call a line
+    assert len(lines) == trace.calls == 11
     trace.write_json(tmp_path, compact=True)  # the live form: one line
     assert (tmp_path / "trace.json").read_text() == json.dumps(trace.to_dict())
     in_memory = _run(photo, None).trace  # no folder: plain lists, the same writer
     assert isinstance(in_memory.iterations, list)
     written = in_memory.write(tmp_path / "copy").read_text()
-    assert written == json.dumps(in_memory.to_dict(), indent=1)
+    assert written == trace_text(in_memory.to_dict())
 
 
 def test_result_trace_lists_every_call_as_a_run_without_a_folder_would(
@@ -97,21 +101,21 @@ def test_kept_json_reads_back_as_each_records_dict_whatever_befell_it(
         calls.append(r)  # before any JSON is kept
     calls.keep_json()
     calls.append(records[3])
-    assert list(calls.dicts()) == [r.to_dict() for r in records[:4]]
+    assert [json.loads(t) for t in calls.texts()] == [r.to_dict() for r in records[:4]]
     calls.keep_json(False)
     calls.append(records[4])
     calls.keep_json()
-    assert list(calls.dicts()) == [r.to_dict() for r in records[:5]]
+    assert [json.loads(t) for t in calls.texts()] == [r.to_dict() for r in records[:5]]
     assert calls._json is not None
     calls._json.close()  # the kept JSON's file fails, as a full disk would make it
     with pytest.raises(ValueError):
         calls.append(records[5])
     calls.append(records[6])
     expected = [r.to_dict() for r in records[:7]]  # the failed one's record is in
-    assert list(calls.dicts()) == expected  # from the records: no JSON kept now
+    assert [json.loads(t) for t in calls.texts()] == expected  # from the records: no JSON kept now
     out = io.BytesIO()
     calls.write_compact(out)  # keeps it again, from every record, in order
-    assert json.loads(b"[" + out.getvalue() + b"]") == expected == list(calls.dicts())
+    assert json.loads(b"[" + out.getvalue() + b"]") == expected == [json.loads(t) for t in calls.texts()]
 
 
 def test_the_calls_stay_readable_when_the_folder_is_gone(photo: Path, tmp_path: Path) -> None:
@@ -136,7 +140,7 @@ def test_a_live_trace_is_valid_and_complete_after_every_call(photo: Path, tmp_pa
         arun(photo, "x", vlm, config=CONFIG, out_dir=tmp_path, on_call=check, live_trace=True)
     )
     assert len(seen) == result.calls == 11
-    assert (tmp_path / "trace.json").read_text() == json.dumps(result.trace.to_dict(), indent=1)
+    assert (tmp_path / "trace.json").read_text() == trace_text(result.trace.to_dict())
 
 
 def test_the_report_of_a_long_run_read_call_by_call_is_the_whole_files(

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from pivot_vlm.errors import PivotError
-from pivot_vlm.trace.records import load_trace
+from pivot_vlm.trace.records import load_trace, trace_text
 from pivot_vlm.trace.report import render_report, write_report
 
 STATUSES = ("queued", "running", "done", "failed", "cancelled", "interrupted")
@@ -158,7 +158,7 @@ def mark_trace(folder: Path, error: str) -> None:
 
 def _set_error(folder: Path, trace: dict[str, Any], error: str) -> None:
     trace["error"] = error
-    atomic_write(folder / "trace.json", json.dumps(trace, indent=1))
+    atomic_write(folder / "trace.json", trace_text(trace))
     write_report(folder)
 
 

@@ -247,15 +247,15 @@ class CallList(CallSequence):
         at = self._json.put((comma + text).encode("ascii"))
         self._json_at.extend((at + len(comma), len(text)))
 
-    def dicts(self) -> Iterator[dict[str, Any]]:
-        """Each record as ``to_dict`` gives it, one at a time: read back from its kept JSON
-        text where there is one (cheaper than unpickling the record), else from the record."""
+    def texts(self) -> Iterator[bytes]:
+        """Each record's compact trace.json text (``json.dumps(record.to_dict())``), one at a
+        time: its kept text where there is one, else encoded from the record."""
         kept = self._json if self._json_on and len(self._json_at) == len(self._where) else None
         for j in range(len(self)):
             if kept is not None:
-                yield json.loads(kept.get(self._json_at[2 * j], self._json_at[2 * j + 1]))
+                yield kept.get(self._json_at[2 * j], self._json_at[2 * j + 1])
             else:
-                yield self._at(j).to_dict()
+                yield json.dumps(self._at(j).to_dict()).encode("ascii")
 
     def write_compact(self, out: IO[bytes]) -> None:
         """The records as trace.json's compact form writes them, comma-separated."""

@@ -115,7 +115,11 @@ def test_kept_json_reads_back_as_each_records_dict_whatever_befell_it(
     assert [json.loads(t) for t in calls.texts()] == expected  # from the records: no JSON kept now
     out = io.BytesIO()
     calls.write_compact(out)  # keeps it again, from every record, in order
-    assert json.loads(b"[" + out.getvalue() + b"]") == expected == [json.loads(t) for t in calls.texts()]
+    assert (
+        json.loads(b"[" + out.getvalue() + b"]")
+        == expected
+        == [json.loads(t) for t in calls.texts()]
+    )
 
 
 def test_the_calls_stay_readable_when_the_folder_is_gone(photo: Path, tmp_path: Path) -> None:

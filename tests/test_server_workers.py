@@ -66,11 +66,16 @@ def test_a_run_in_a_worker_is_the_run_the_server_makes(tmp_path: Path) -> None:
 
 
 def test_cancel_and_sigterm_reach_the_runs_in_workers(tmp_path: Path) -> None:
-    data = tmp_path / "data"
-    server = start_process(data, "--sim-latency", "0.05", "--grace", "0.5", env=TWO)
+    data, scratch = tmp_path / "data", tmp_path / "tmp"
+    scratch.mkdir()
+    env = {**TWO, "TMPDIR": str(scratch)}
+    server = start_process(data, "--sim-latency", "0.05", "--grace", "0.5", env=env)
     kids = _workers(server)
     assert len(kids) == 2
     with httpx.Client(base_url=server.url, timeout=30) as http:
+        # each worker made its warm-up run before saying ready, and it left nothing
+        assert list(scratch.iterdir()) == [] and http.get("/v1/runs").json()["runs"] == []
+        assert not any((data / "runs").iterdir())
         gone = http.post("/v1/runs", params={"wait": "false"}, json=body(config=SLOW)).json()
         cut = http.post("/v1/runs", params={"wait": "false"}, json=body(config=SLOW)).json()
         wait_calls(http, gone["id"], 2)

@@ -244,6 +244,27 @@ async def _run(
     send(("end", run_id, outcome))
 
 
+async def warm_up() -> None:
+    """One small run of the simulator into a scratch folder, made as the server makes a run:
+    a worker does it before it says it is ready, so that what only a process's first run
+    costs (imports, the font, the encoders' set-up) is not paid by the first runs it is
+    given, which in a burst every run behind them would wait for."""
+    import io
+    import tempfile
+
+    from PIL import Image
+
+    from pivot_vlm.server.requests import RunRequest, plan
+
+    png = io.BytesIO()
+    Image.linear_gradient("L").resize((96, 72)).convert("RGB").save(png, format="PNG")
+    request = RunRequest(instruction="warm-up", vlm="sim", truth={"point": (40.0, 30.0)})
+    ready = plan(request, png.getvalue(), default_vlm=None, allow=("sim",), max_cost=None)
+    vlm = make_vlm(ready.vlm, judge=ready.judge, seed=0, latency_s=0.0)
+    with tempfile.TemporaryDirectory(prefix="pivot-warm-up-") as folder:
+        await run_plan("warm-up", ready, vlm, Path(folder), False, lambda event, usage: None)
+
+
 async def _serve(channel: int) -> None:
     loop = asyncio.get_running_loop()
     reader = asyncio.StreamReader()
@@ -257,8 +278,10 @@ async def _serve(channel: int) -> None:
     def send(message: Any) -> None:
         writer.write(_frame(message))
 
-    import pivot_vlm.engine.runner  # noqa: F401 - imported before saying ready
-
+    try:
+        await warm_up()
+    except Exception as exc:  # it still takes runs; its first ones are only slower
+        print(f"pivot-vlm serve: a worker's warm-up run failed: {one_line(exc)}", file=sys.stderr)
     send(("ready",))
     while (message := await _receive(reader)) is not None:
         if message[0] == "run":

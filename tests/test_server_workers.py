@@ -4,16 +4,25 @@ written, no process left behind when the server is killed."""
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import io
 import json
 import signal
 import time
 from pathlib import Path
+from typing import Any
 
 import httpx
+import pytest
+from PIL import Image
 
 from fakes.api import FINAL, Process, body, start_process, wait_calls, wait_status
 from fakes.cli import cli
-from pivot_vlm.server.workers import WORKERS_ENV
+from pivot_vlm import SimVLM
+from pivot_vlm.server.requests import RunRequest, plan
+from pivot_vlm.server.workers import HEAD_START, WORKERS_ENV, run_plan
+from pivot_vlm.vlm.spec import make_vlm
 
 SLOW = {"iterations": 80, "parallel": 1, "samples": 6}
 TWO = {WORKERS_ENV: "2"}
@@ -123,3 +132,41 @@ def test_the_worker_count_is_a_flag_or_the_environment(tmp_path: Path) -> None:
         assert result.returncode == 2, (args, env)
         lines = result.stderr.strip().splitlines()
         assert len(lines) == 1 and says in lines[0], result.stderr
+
+
+def test_a_new_run_sends_every_first_call_within_its_head_start(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A worker reads the next message only after a new run's instances have all sent their
+    first calls, so runs arriving together start in turn, the first ones on time."""
+    request = RunRequest.model_validate(
+        {"instruction": "the cup", "vlm": "sim", "config": {"parallel": 3},
+         "truth": {"point": [40, 30]}}
+    )  # fmt: skip
+    ready = plan(request, _png(), default_vlm=None, allow=("sim",), max_cost=None)
+    sent: list[int] = []
+    complete = SimVLM.complete
+
+    async def counted(self: SimVLM, messages: Any, **options: Any) -> Any:
+        sent.append(len(sent))
+        return await complete(self, messages, **options)
+
+    monkeypatch.setattr(SimVLM, "complete", counted)
+
+    async def main() -> None:  # the run as a worker makes it (its VLM from the spec)
+        vlm = make_vlm(ready.vlm, judge=ready.judge, seed=0, latency_s=0.2)
+        run = asyncio.create_task(run_plan("r", ready, vlm, tmp_path, False, lambda e, u: None))
+        for _ in range(HEAD_START):
+            await asyncio.sleep(0)
+        assert len(sent) == 3  # each instance's first call is out, and no more
+        run.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await run
+
+    asyncio.run(main())
+
+
+def _png() -> bytes:
+    out = io.BytesIO()
+    Image.linear_gradient("L").resize((96, 72)).convert("RGB").save(out, format="PNG")
+    return out.getvalue()

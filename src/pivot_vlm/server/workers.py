@@ -35,6 +35,12 @@ _HEAD = struct.Struct("!I")
 WORKERS_ENV = "PIVOT_SERVE_WORKERS"  # what ``pivot-vlm serve --workers`` defaults to
 MAX_WORKERS = 64
 CANCEL_WAIT_S = 60.0  # how long a cancelled run's worker gets to write its trace
+# Turns of its event loop a worker gives a new run before it reads the next message: enough
+# for the run's set-up and its instances' first steps, up to their first VLM calls. Runs that
+# arrive together then start one after another, first come first served, rather than all
+# advancing a step at a time and all sending their first calls late (in a burst of 64 runs
+# on two cores this took the slowest sixth from 2.0 s to 1.9 s for an ideal 1.5 s).
+HEAD_START = 3
 
 
 def _frame(message: Any) -> bytes:
@@ -289,6 +295,8 @@ async def _serve(channel: int) -> None:
             task = asyncio.create_task(_run(run_id, plan, folder, report, latency, send))
             tasks[run_id] = task
             task.add_done_callback(lambda _, run_id=run_id: tasks.pop(run_id, None))
+            for _ in range(HEAD_START):
+                await asyncio.sleep(0)
         elif message[0] == "cancel" and (task := tasks.get(message[1])) is not None:
             task.cancel()
     os._exit(0)  # the server is gone: nothing more is written

@@ -7,17 +7,19 @@ a small image) sequentially: through the server (POST /v1/runs, wait=true) and i
 (``arun`` writing the same run folder, and with no folder at all).
 
 (b) targets: runs per second ≥ 90 % of the ideal, p99 run time ≤ 1.3 × the ideal (3
-latencies). ``--clients`` clients, each running one run after another (3 iterations × 3
-instances, ``--latency`` simulated; the simulator's ±20 % jitter is a function of the request,
-so every run of the benchmark has the same latencies) for ``--seconds``; the ideal is
-``clients / (iterations × latency)`` runs a second. The clients start one after another over
-one ideal run (they arrive at the ideal rate, as a fleet already at work does), and every
-run counts: the rate is each client's runs over the time it spent on them, summed over the
-clients (runs ended in a fixed window would also count the first runs' fill, when nobody can
-have finished yet); the p99 is over all runs. A burst of ``--clients`` runs posted at the same
-instant is measured on its own afterwards. The same load is then run in-process (the library
-alone, writing the same folders) for comparison, in one process and split over
-``--processes`` processes (what worker processes would give on the machine).
+latencies). ``--clients`` clients, each with its own HTTP connection, each running one run
+after another (3 iterations × 3 instances, ``--latency`` simulated; the simulator's ±20 %
+jitter is a function of the request, so every run of the benchmark has the same latencies)
+for ``--seconds``; the ideal is ``clients / (iterations × latency)`` runs a second. Two loads,
+one after the other on the same server: first **all at once** (every client posts its first
+run at the same instant, on the server just started: a cold burst, then the load), then
+**ramped** (the clients start one after another over one ideal run, as a fleet already at
+work arrives). Every run counts: the rate is each client's runs over the time it spent on
+them, summed over the clients (runs ended in a fixed window would also count the first
+runs' fill, when nobody can have finished yet); the p99 is over all runs of the load. The
+same load is then run in-process (the library alone, writing the same folders) for
+comparison, in one process and split over ``--processes`` processes (what worker processes
+would give on the machine).
 
 (c) target: the server's resident memory flat across 1,000 runs (``--memory-runs``, 8
 clients at zero latency, sampled every 100 runs).
@@ -31,6 +33,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import base64
+import contextlib
 import io
 import json
 import os
@@ -40,7 +43,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from pathlib import Path
 
 import httpx
@@ -227,15 +230,17 @@ def part_a(runs: int) -> None:
 Done = list[tuple[int, float, float]]
 
 
-async def ramped(clients: int, ideal_run: float, seconds: float, one_run: Callable) -> Done:
+async def load(
+    clients: int, stagger: float, seconds: float, one_run: Callable[[int], Awaitable[float | None]]
+) -> Done:
     """``clients`` loops of ``await one_run(c)`` (the time its answer came, or None when the
-    run failed), the c-th starting ``c × ideal_run / clients`` after the first and running
-    for ``seconds``."""
+    run failed), the c-th starting ``c × stagger / clients`` after the first and running for
+    ``seconds``."""
     done: Done = []
     start = time.perf_counter()
 
     async def client(c: int) -> None:
-        await asyncio.sleep(c * ideal_run / clients)
+        await asyncio.sleep(c * stagger / clients)
         deadline = time.perf_counter() + seconds
         while time.perf_counter() < deadline:
             t0 = time.perf_counter()
@@ -248,17 +253,22 @@ async def ramped(clients: int, ideal_run: float, seconds: float, one_run: Callab
 
 async def part_b_clients(
     url: str, body: dict, clients: int, seconds: float, ideal_run: float, pid: int
-) -> tuple[Done, list[tuple[int, float]], int, list[float | None]]:
-    """The ramped load through HTTP, then a burst of ``clients`` runs posted at once: the
-    load's runs, RSS samples, the load's failures and the burst's run times (None: failed)."""
+) -> tuple[dict[str, Done], list[tuple[int, float]], int]:
+    """The two loads through HTTP, all at once then ramped, each client with its own HTTP
+    client and connection as separate robots would have (one shared pool would cost the
+    benchmark's process CPU that grows with the clients): each load's runs, RSS samples and
+    the failures."""
     memory: list[tuple[int, float]] = []
     failures = finished = 0
-    limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
-    async with httpx.AsyncClient(base_url=url, timeout=120, limits=limits) as http:
+    async with contextlib.AsyncExitStack() as stack:
+        https = [
+            await stack.enter_async_context(httpx.AsyncClient(base_url=url, timeout=120))
+            for _ in range(clients)
+        ]
 
-        async def one_run(_: int) -> float | None:
+        async def one_run(c: int) -> float | None:
             nonlocal failures, finished
-            r = await http.post("/v1/runs", json=body)
+            r = await https[c].post("/v1/runs", json=body)
             answered = time.perf_counter()  # before reading the JSON and sampling memory
             if r.status_code != 200 or r.json()["status"] != "done":
                 failures += 1
@@ -268,15 +278,11 @@ async def part_b_clients(
                 memory.append((finished, tree_rss_mib(pid)))
             return answered
 
-        done = await ramped(clients, ideal_run, seconds, one_run)
-        load_failures = failures
-
-        async def timed() -> float | None:
-            t0 = time.perf_counter()
-            return None if (t1 := await one_run(0)) is None else t1 - t0
-
-        burst = await asyncio.gather(*(timed() for _ in range(clients)))
-    return done, memory, load_failures, list(burst)
+        loads = {
+            "all at once": await load(clients, 0.0, seconds, one_run),
+            "ramped": await load(clients, ideal_run, seconds, one_run),
+        }
+    return loads, memory, failures
 
 
 async def library_load(
@@ -297,12 +303,13 @@ async def library_load(
         )  # fmt: skip
         return time.perf_counter()
 
-    return await ramped(clients, iterations * latency, seconds, one_run)
+    return await load(clients, iterations * latency, seconds, one_run)
 
 
 def summarise(name: str, done: Done, ideal_run: float, ideal_rate: float) -> tuple[float, float]:
-    """Print the load's rate and run times; returns (runs per second, p99 run time). The rate
-    is the sum over the clients of 1 / their mean time a run: a closed loop's throughput."""
+    """Print the load's rate and run times (and its first wave's: each client's first run);
+    returns (runs per second, p99 run time). The rate is the sum over the clients of 1 /
+    their mean time a run: a closed loop's throughput."""
     if not done:
         print(f"    {name}: no run finished")
         return 0.0, float("inf")
@@ -313,12 +320,20 @@ def summarise(name: str, done: Done, ideal_run: float, ideal_rate: float) -> tup
     rate = sum(n / (last - first) for first, last, n in spans.values())
     durations = [t1 - t0 for _, t0, t1 in done]
     p99 = pct(durations, 99)
+    over = sum(1 for d in durations if d > 1.3 * ideal_run)
     print(
         f"    {name}: {rate:.2f} runs/s = {100 * rate / ideal_rate:.1f} % of the ideal "
         f"{ideal_rate:.2f} ({len(done)} runs by {len(spans)} clients); run time p50 "
         f"{statistics.median(durations):.3f} s, p99 {p99:.3f} s = {p99 / ideal_run:.2f} x the "
-        f"ideal {ideal_run:g} s"
+        f"ideal {ideal_run:g} s ({over} runs over 1.3 x)"
     )
+    firsts: dict[int, float] = {}
+    for c, t0, t1 in sorted(done, key=lambda d: d[1]):
+        firsts.setdefault(c, t1 - t0)
+    wave = sorted(firsts.values())
+    print(f"      first runs: p50 {statistics.median(wave):.3f} s, max {wave[-1]:.3f} s = "
+          f"{wave[-1] / ideal_run:.2f} x, {sum(1 for d in wave if d > 1.3 * ideal_run)} "
+          "over 1.3 x")  # fmt: skip
     return rate, p99
 
 
@@ -331,25 +346,22 @@ def server_load(
     try:
         time.sleep(3.0 if workers else 0.0)  # the workers start in the background
         rss0, cpu0, mine = tree_rss_mib(proc.pid), tree_cpu_s(proc.pid), time.process_time()
-        done, memory, failures, burst = asyncio.run(
+        loads, memory, failures = asyncio.run(
             part_b_clients(url, body, clients, seconds, ideal_run, proc.pid)
         )
         rss_end, cpu = tree_rss_mib(proc.pid), tree_cpu_s(proc.pid) - cpu0
         mine = time.process_time() - mine
     finally:
         stop_server(proc)
-    runs = len(done) + len(burst)
-    timed = [t for t in burst if t is not None]
+    runs = sum(len(done) for done in loads.values())
     name = f"server, {workers} worker processes" if workers else "server, no workers"
-    rate, p99 = summarise(name, done, ideal_run, ideal_rate)
-    print(f"      failed {failures}; the server{' and its workers' if workers else ''} used "
-          f"{cpu:.1f} s of CPU = {cpu / runs * 1e3:.1f} ms a run; the clients {mine:.1f} s = "
-          f"{mine / runs * 1e3:.1f} ms a run")  # fmt: skip
-    print(f"      targets: rate >= 90 %: {'met' if rate >= 0.9 * ideal_rate else 'MISSED'}; "
-          f"p99 <= 1.3 x: {'met' if p99 <= 1.3 * ideal_run else 'MISSED'}")  # fmt: skip
-    print(f"      then {clients} runs posted at the same instant, {len(burst) - len(timed)} "
-          "failed" + (f"; p50 {statistics.median(timed):.3f} s, max {max(timed):.3f} s = "
-                      f"{max(timed) / ideal_run:.2f} x the ideal" if timed else ""))  # fmt: skip
+    print(f"    {name}: failed {failures}; the server{' and its workers' if workers else ''} "
+          f"used {cpu:.1f} s of CPU = {cpu / max(1, runs) * 1e3:.1f} ms a run; the clients "
+          f"{mine:.1f} s = {mine / max(1, runs) * 1e3:.1f} ms a run")  # fmt: skip
+    for how, done in loads.items():
+        rate, p99 = summarise(how, done, ideal_run, ideal_rate)
+        print(f"      targets: rate >= 90 %: {'met' if rate >= 0.9 * ideal_rate else 'MISSED'}; "
+              f"p99 <= 1.3 x: {'met' if p99 <= 1.3 * ideal_run else 'MISSED'}")  # fmt: skip
     shown = ", ".join(f"{n}: {m:.0f}" for n, m in memory[:: max(1, len(memory) // 6)])
     print(f"      RSS MiB (the server process{' and its workers' if workers else ''}): at start "
           f"{rss0:.0f}; after N runs {shown}; end {rss_end:.0f}")  # fmt: skip
@@ -398,7 +410,7 @@ def part_b(
     body = request(image, iterations=iterations)
     ideal_run = iterations * latency
     ideal_rate = clients / ideal_run
-    print(f"(b) {clients} clients x {seconds:g} s each (started over {ideal_run:g} s), "
+    print(f"(b) {clients} clients x {seconds:g} s each, all at once then ramped, "
           f"{iterations} iterations x 3 instances, sim latency {latency:g} s (±20 % jitter, "
           "the same in every run), "
           f"{W}x{H} PNG")  # fmt: skip

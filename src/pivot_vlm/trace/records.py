@@ -33,12 +33,8 @@ from pivot_vlm.trace.schema import CALL_LISTS, SCHEMA
 from pivot_vlm.trace.spool import CallChain, CallList, CallSequence, Spool, write_error
 from pivot_vlm.usage import Usage
 
-__all__ = [
-    "CallRecord",
-    "Trace",
-    "load_trace",
-    "trace_text",
-]  # CallRecord and load_trace: re-exported
+# CallRecord and load_trace: re-exported
+__all__ = ["CallRecord", "Trace", "load_trace", "trace_text"]
 
 _CALL_IMAGES = ("instance*_iter*.*", "aggregate_iter*.*", "init_iter*.*", "context*.*")
 

@@ -39,7 +39,7 @@ CANCEL_WAIT_S = 60.0  # how long a cancelled run's worker gets to write its trac
 # for the run's set-up and its instances' first steps, up to their first VLM calls. Runs that
 # arrive together then start one after another, first come first served, rather than all
 # advancing a step at a time and all sending their first calls late (in a burst of 64 runs
-# on two cores this took the slowest sixth from 2.0 s to 1.9 s for an ideal 1.5 s).
+# on two cores, the 53rd to finish came 0.06-0.1 s sooner, for an ideal run of 1.5 s).
 HEAD_START = 3
 
 
@@ -264,7 +264,9 @@ async def warm_up() -> None:
 
     png = io.BytesIO()
     Image.linear_gradient("L").resize((96, 72)).convert("RGB").save(png, format="PNG")
-    request = RunRequest(instruction="warm-up", vlm="sim", truth={"point": (40.0, 30.0)})
+    request = RunRequest.model_validate(
+        {"instruction": "warm-up", "vlm": "sim", "truth": {"point": [40.0, 30.0]}}
+    )
     ready = plan(request, png.getvalue(), default_vlm=None, allow=("sim",), max_cost=None)
     vlm = make_vlm(ready.vlm, judge=ready.judge, seed=0, latency_s=0.0)
     with tempfile.TemporaryDirectory(prefix="pivot-warm-up-") as folder:

@@ -293,7 +293,8 @@ def _dump_trace(head: Mapping[str, Any], out: IO[bytes], *, compact: bool) -> No
                 texts = (json.dumps(_call_dict(r)).encode("ascii") for r in value)
             out.write(b"[")
             for i, text in enumerate(texts):
-                out.write(b", " if compact and i else b"," if i else b"")
+                if i:
+                    out.write(comma.encode("ascii"))
                 if not compact:
                     out.write(b"\n  ")
                 out.write(text)

@@ -10,11 +10,13 @@ that are about the process itself: the entry point, what reaches the terminal, s
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import subprocess
 import sys
 import tempfile
+from collections.abc import Iterator
 from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 
@@ -41,8 +43,15 @@ def environment(cwd: Path, env: dict[str, str] | None = None) -> dict[str, str]:
     return full
 
 
-def _folder(cwd: Path | None) -> Path:
-    return cwd or Path(tempfile.mkdtemp(prefix="pivot-cli-"))  # never write into the repo
+@contextlib.contextmanager
+def _folder(cwd: Path | None) -> Iterator[Path]:
+    """``cwd``, or a fresh folder removed afterwards: a command never writes into the repo,
+    and a test run leaves no folder behind."""
+    if cwd is not None:
+        yield cwd
+        return
+    with tempfile.TemporaryDirectory(prefix="pivot-cli-", ignore_cleanup_errors=True) as tmp:
+        yield Path(tmp)
 
 
 def cli(
@@ -51,23 +60,23 @@ def cli(
     """``pivot-vlm ARGS`` in this process: its exit status, stdout and stderr."""
     from pivot_vlm.cli import main
 
-    cwd = _folder(cwd)
     saved_env, saved_cwd = dict(os.environ), os.getcwd()
     out, err = io.StringIO(), io.StringIO()
-    os.environ.clear()
-    os.environ.update(environment(cwd, env))
-    os.chdir(cwd)
-    try:
-        with redirect_stdout(out), redirect_stderr(err):
-            try:
-                main(list(args))
-                code: object = 0
-            except SystemExit as exc:
-                code = exc.code
-    finally:
-        os.chdir(saved_cwd)
+    with _folder(cwd) as folder:
         os.environ.clear()
-        os.environ.update(saved_env)
+        os.environ.update(environment(folder, env))
+        os.chdir(folder)
+        try:
+            with redirect_stdout(out), redirect_stderr(err):
+                try:
+                    main(list(args))
+                    code: object = 0
+                except SystemExit as exc:
+                    code = exc.code
+        finally:
+            os.chdir(saved_cwd)
+            os.environ.clear()
+            os.environ.update(saved_env)
     if code is None:
         code = 0
     elif not isinstance(code, int):  # sys.exit("message"): printed, status 1
@@ -83,15 +92,15 @@ def cli_process(
     command: tuple[str, ...] | None = None,
 ) -> subprocess.CompletedProcess[str]:
     """``pivot-vlm ARGS`` as a real process (``python -m pivot_vlm`` unless ``command``)."""
-    cwd = _folder(cwd)
-    return subprocess.run(
-        [*(command or (sys.executable, "-m", "pivot_vlm")), *args],
-        capture_output=True,
-        text=True,
-        env=environment(cwd, env),
-        cwd=cwd,
-        timeout=120,
-    )
+    with _folder(cwd) as folder:
+        return subprocess.run(
+            [*(command or (sys.executable, "-m", "pivot_vlm")), *args],
+            capture_output=True,
+            text=True,
+            env=environment(folder, env),
+            cwd=folder,
+            timeout=120,
+        )
 
 
 def one_line_error(p: subprocess.CompletedProcess[str], after_progress: bool = False) -> str:

@@ -10,6 +10,7 @@ import io
 import json
 import signal
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -21,8 +22,10 @@ from fakes.api import FINAL, Process, body, start_process, wait_calls, wait_stat
 from fakes.cli import cli
 from pivot_vlm import SimVLM
 from pivot_vlm.server.requests import RunRequest, plan
-from pivot_vlm.server.workers import HEAD_START, WORKERS_ENV, run_plan
-from pivot_vlm.vlm.spec import make_vlm
+from pivot_vlm.server.runs import RunManager, Slots
+from pivot_vlm.server.vlms import VLMPool
+from pivot_vlm.server.workers import HEAD_START, WORKERS_ENV, WorkerPool, run_plan
+from pivot_vlm.vlm.spec import ProviderOptions, make_vlm
 
 SLOW = {"iterations": 80, "parallel": 1, "samples": 6}
 TWO = {WORKERS_ENV: "2"}
@@ -170,3 +173,60 @@ def _png() -> bytes:
     out = io.BytesIO()
     Image.linear_gradient("L").resize((96, 72)).convert("RGB").save(out, format="PNG")
     return out.getvalue()
+
+
+def test_slots_go_to_the_waiting_runs_in_turn_and_none_is_lost() -> None:
+    async def main() -> None:
+        slots = Slots(1)
+        assert slots.take() and not slots.take()
+        got: list[str] = []
+
+        async def wait(name: str) -> None:
+            await slots.wait()
+            got.append(name)
+
+        first, gone, last = (asyncio.create_task(wait(n)) for n in ("first", "gone", "last"))
+        await asyncio.sleep(0)
+        gone.cancel()  # a queued run cancelled while it waits gives no slot away
+        slots.give()
+        await asyncio.sleep(0)
+        assert got == ["first"] and not slots.take()
+        slots.give()
+        await asyncio.gather(first, last, return_exceptions=True)
+        assert got == ["first", "last"] and gone.cancelled() and not slots.take()
+        slots.give()
+        assert slots.take()  # the one slot is back, once
+
+    asyncio.run(main())
+
+
+def test_a_run_goes_to_its_worker_inside_submit_and_a_cut_one_is_cancelled_there(
+    tmp_path: Path,
+) -> None:
+    """A run of the simulator is handed to its worker by ``submit`` itself, not a loop turn
+    later; one whose task is cancelled before it ever runs (a drain in that turn) gives its
+    slot back and is cancelled in its worker, which delivers nothing more of it."""
+    req = RunRequest.model_validate({k: v for k, v in body(config=SLOW).items() if k != "image"})
+    ready = plan(req, _png(), default_vlm=None, allow=("sim",), max_cost=None)
+
+    async def main() -> None:
+        workers = WorkerPool(1, 0.05)
+        manager = RunManager(tmp_path, VLMPool(ProviderOptions()), max_runs=1, workers=workers)
+        await manager.start()
+        deadline = time.monotonic() + 20
+        while workers.ready < 1:
+            assert time.monotonic() < deadline, "the worker did not start"
+            await asyncio.sleep(0.02)
+        cut = manager.submit(ready)
+        assert workers.taken == 1 and cut.status == "running"  # handed over already
+        assert cut.task is not None
+        cut.task.cancel()  # before it ever ran
+        await asyncio.sleep(0.3)  # the worker would have sent calls by now
+        assert cut.status == "interrupted" and cut.calls == 0
+        done = manager.submit(replace(ready, config=replace(ready.config, iterations=1)))
+        assert workers.taken == 2  # the slot came back: this one went at once too
+        await manager.wait(done)
+        assert done.status == "done", done.error
+        await manager.stop()
+
+    asyncio.run(main())

@@ -15,7 +15,7 @@ import asyncio
 import json
 import threading
 import time
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,6 +70,9 @@ class Run:
     changed: asyncio.Event | None = None
     spent: Usage = field(default_factory=Usage)
     report: bool = True  # False: report.html is written when first asked for, not at the end
+    held: bool = False  # it took its slot when it was submitted
+    sent: asyncio.Future[Any] | None = None  # its outcome, once handed to a worker
+    began: bool = False  # its task has started
 
     @property
     def finished(self) -> bool:
@@ -146,6 +149,45 @@ def planned_calls(plan: RunPlan) -> int:
     return calls if cfg.max_calls is None else min(calls, cfg.max_calls)
 
 
+class Slots:
+    """At most ``count`` runs running; the others wait for a slot in the order they came.
+    Unlike a semaphore's, a free slot can be taken at once, without awaiting (``take``), so
+    a run can be handed to a worker inside the request that made it."""
+
+    def __init__(self, count: int) -> None:
+        self.free = count
+        self._waiting: deque[asyncio.Future[None]] = deque()
+
+    def take(self) -> bool:
+        """Take a free slot now, if one is free and nobody waits for one."""
+        if self.free > 0 and not self._waiting:
+            self.free -= 1
+            return True
+        return False
+
+    async def wait(self) -> None:
+        """Take a slot, waiting for one if need be."""
+        if self.take():
+            return
+        turn: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        self._waiting.append(turn)
+        try:
+            await turn
+        except asyncio.CancelledError:
+            if turn.done() and not turn.cancelled():  # handed the slot as it was cancelled
+                self.give()
+            raise
+
+    def give(self) -> None:
+        """Give a slot back: to the first run still waiting, else to the free ones."""
+        while self._waiting:
+            turn = self._waiting.popleft()
+            if not turn.done():
+                turn.set_result(None)
+                return
+        self.free += 1
+
+
 class RunManager:
     """Runs ``max_runs`` at once, ``max_queue`` waiting at most, kept under ``data/runs``."""
 
@@ -168,7 +210,7 @@ class RunManager:
         self._live: dict[str, Run] = {}  # queued or running
         self._done: OrderedDict[str, Run] = OrderedDict()  # recently finished or read
         self._ids: list[str] = []  # every run's id, oldest first
-        self._slots: asyncio.Semaphore | None = None
+        self._slots: Slots | None = None
         self._recovering: asyncio.Task[None] | None = None
         self._recover_lock = threading.Lock()
         self.workers = workers  # runs of a per-run VLM go to these processes once they are up
@@ -180,7 +222,7 @@ class RunManager:
         are marked interrupted in the background (reading them does not delay readiness)."""
         self.root.mkdir(parents=True, exist_ok=True)
         self._ids = run_ids(self.root)
-        self._slots = asyncio.Semaphore(self.max_runs)
+        self._slots = Slots(self.max_runs)
         self.state = "ready"
         self._recovering = asyncio.create_task(asyncio.to_thread(self._recover_all))
         if self.workers is not None:
@@ -271,6 +313,17 @@ class RunManager:
         write_status(run.folder, run.summary())
         self._live[run.id] = run
         self._ids.append(run.id)
+        run.held = self._slots.take()
+        if run.held and self.workers is not None and self.workers.takes(plan.vlm):
+            # handed to its worker now, not a loop turn later (after every other request of
+            # a burst): a burst's runs reach the workers as they come
+            on_event = self._on_event(run)
+            try:
+                run.sent = self.workers.dispatch(run.id, plan, run.folder, report, on_event)
+            except Exception:  # its worker is going: the run's task tries again, or says why
+                run.sent = None
+            else:
+                self._started(run)
         run.task = asyncio.create_task(self._execute(run))
         run.task.add_done_callback(lambda _: self._settle(run))
         return run
@@ -336,9 +389,16 @@ class RunManager:
     # -- work -------------------------------------------------------------------------------
     async def _execute(self, run: Run) -> None:
         assert self._slots is not None
+        run.began = True
         try:
-            async with self._slots:
+            if not run.held:
+                await self._slots.wait()
+                run.held = True
+            try:
                 await self._go(run)
+            finally:
+                run.held = False
+                self._slots.give()
         except asyncio.CancelledError:
             if run.cancel_requested:
                 await asyncio.to_thread(mark_trace, run.folder, "cancelled")
@@ -352,23 +412,37 @@ class RunManager:
         except Exception as exc:  # a bug: the run fails, the server goes on
             self._finish(run, "failed", f"{type(exc).__name__}: {one_line(exc)}")
 
-    async def _go(self, run: Run) -> None:
-        plan = run.plan
-        assert plan is not None
+    def _started(self, run: Run) -> None:
         run.status = "running"  # on disk it stays "queued" until it ends (one rewrite fewer)
         run.started = time.monotonic()
         run.notify()
 
+    def _on_event(self, run: Run) -> Callable[[dict[str, Any], Usage], None]:
         def on_event(event: dict[str, Any], usage: Usage) -> None:
             run.calls += 1
             run.spent = run.spent + usage
             self._event(run, event)
 
-        if self.workers is not None and self.workers.takes(plan.vlm):
-            got = await self.workers.execute(run.id, plan, run.folder, run.report, on_event)
+        return on_event
+
+    async def _go(self, run: Run) -> None:
+        plan = run.plan
+        assert plan is not None
+        if run.sent is not None:
+            assert self.workers is not None
+            got = await self.workers.outcome(run.id, run.sent)
         else:
-            vlm = self.pool.get(plan.vlm, plan.judge, plan.config.seed)
-            got = await run_plan(run.id, plan, vlm, run.folder, run.report, on_event)
+            self._started(run)
+            if self.workers is not None and self.workers.takes(plan.vlm):
+                got = await self.workers.outcome(
+                    run.id,
+                    self.workers.dispatch(
+                        run.id, plan, run.folder, run.report, self._on_event(run)
+                    ),
+                )
+            else:
+                vlm = self.pool.get(plan.vlm, plan.judge, plan.config.seed)
+                got = await run_plan(run.id, plan, vlm, run.folder, run.report, self._on_event(run))
         action, pixel, usage, wall = got["action"], got["pixel"], got["usage"], got["wall_s"]
         run.answer = {"action": action, "pixel": list(pixel)}
         run.usage = usage.to_dict()
@@ -379,9 +453,18 @@ class RunManager:
 
     def _settle(self, run: Run) -> None:
         """A run's task ended: make sure it ended finished (a task cancelled before it ever
-        ran never reached its own handler)."""
+        ran never reached its own handler: its slot goes back, and a run already handed to
+        a worker is cancelled there, its trace written)."""
+        if not run.began:
+            if run.held and self._slots is not None:
+                run.held = False
+                self._slots.give()
+            if run.sent is not None and self.workers is not None:
+                self.workers.cancel(run.id, forget=True)
         if not run.finished:
             why = "cancelled" if run.cancel_requested else "the server stopped before it started"
+            if run.sent is not None and not run.cancel_requested:
+                why = "interrupted: the server stopped"
             self._finish(run, "cancelled" if run.cancel_requested else "interrupted", why)
         run.task = None
 

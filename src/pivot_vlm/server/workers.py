@@ -109,26 +109,41 @@ class WorkerPool:
     def takes(self, spec: str) -> bool:
         return is_simulated(spec) and any(w.alive for w in self._workers)
 
-    async def execute(
+    def dispatch(
         self, run_id: str, plan: Any, folder: Path, report: bool, on_event: EventSink
-    ) -> dict[str, Any]:
-        """Run ``plan`` in the least busy worker; its answer, usage and wall time. Cancelled,
-        it cancels the run there and waits (``CANCEL_WAIT_S`` at most) for the worker to
-        have written the trace before the cancellation goes on."""
+    ) -> asyncio.Future[Any]:
+        """Send ``plan`` to the least busy worker now; the future of its outcome (for
+        :meth:`outcome`)."""
         worker = min((w for w in self._workers if w.alive), key=lambda w: len(w.runs))
         done: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
-        worker.runs[run_id] = (done, on_event)
-        self.taken += 1
         assert worker.proc.stdin is not None
         worker.proc.stdin.write(
             _frame(("run", run_id, plan, str(folder), report, self.sim_latency))
         )
+        worker.runs[run_id] = (done, on_event)
+        self.taken += 1
+        return done
+
+    def cancel(self, run_id: str, *, forget: bool = False) -> None:
+        """Ask the worker running ``run_id`` to cancel it (its trace is written); ``forget``:
+        and deliver nothing more of it, neither events nor its outcome."""
+        for worker in self._workers:
+            if run_id in worker.runs and worker.proc.returncode is None:
+                assert worker.proc.stdin is not None
+                with contextlib.suppress(Exception):
+                    worker.proc.stdin.write(_frame(("cancel", run_id)))
+            if forget:
+                worker.runs.pop(run_id, None)
+
+    async def outcome(self, run_id: str, done: asyncio.Future[Any]) -> dict[str, Any]:
+        """The answer, usage and wall time of the run :meth:`dispatch` sent. Cancelled, it
+        cancels the run there and waits (``CANCEL_WAIT_S`` at most) for the worker to have
+        written the trace before the cancellation goes on."""
         try:
             outcome = await asyncio.shield(done)
         except asyncio.CancelledError:
-            if not done.done() and worker.proc.returncode is None:
-                with contextlib.suppress(Exception):
-                    worker.proc.stdin.write(_frame(("cancel", run_id)))
+            if not done.done():
+                self.cancel(run_id)
                 with contextlib.suppress(Exception):
                     await asyncio.wait_for(asyncio.shield(done), CANCEL_WAIT_S)
             raise

@@ -223,6 +223,8 @@ def test_a_run_goes_to_its_worker_inside_submit_and_a_cut_one_is_cancelled_there
         cut.task.cancel()  # before it ever ran
         await asyncio.sleep(0.3)  # the worker would have sent calls by now
         assert cut.status == "interrupted" and cut.calls == 0
+        trace = json.loads((cut.folder / "trace.json").read_text())  # the worker's, cut short
+        assert trace["error"] == "interrupted" and trace["calls"] < 80
         done = manager.submit(replace(ready, config=replace(ready.config, iterations=1)))
         assert workers.taken == 2  # the slot came back: this one went at once too
         await manager.wait(done)

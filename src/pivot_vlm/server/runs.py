@@ -12,6 +12,7 @@ finished runs stay in memory; older ones are read from their folders when asked 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import threading
 import time
@@ -314,16 +315,10 @@ class RunManager:
         self._live[run.id] = run
         self._ids.append(run.id)
         run.held = self._slots.take()
-        if run.held and self.workers is not None and self.workers.takes(plan.vlm):
-            # handed to its worker now, not a loop turn later (after every other request of
+        if run.held:  # to its worker now, not a loop turn later (after every other request of
             # a burst): a burst's runs reach the workers as they come
-            on_event = self._on_event(run)
-            try:
-                run.sent = self.workers.dispatch(run.id, plan, run.folder, report, on_event)
-            except Exception:  # its worker is going: the run's task tries again, or says why
-                run.sent = None
-            else:
-                self._started(run)
+            with contextlib.suppress(Exception):  # its worker is going: the task tries again
+                self._hand_over(run)
         run.task = asyncio.create_task(self._execute(run))
         run.task.add_done_callback(lambda _: self._settle(run))
         return run
@@ -412,6 +407,15 @@ class RunManager:
         except Exception as exc:  # a bug: the run fails, the server goes on
             self._finish(run, "failed", f"{type(exc).__name__}: {one_line(exc)}")
 
+    def _hand_over(self, run: Run) -> None:
+        """Send ``run`` to a worker now (``run.sent``), running, if one takes its VLM."""
+        plan = run.plan
+        assert plan is not None
+        if self.workers is not None and self.workers.takes(plan.vlm):
+            on_event = self._on_event(run)
+            run.sent = self.workers.dispatch(run.id, plan, run.folder, run.report, on_event)
+            self._started(run)
+
     def _started(self, run: Run) -> None:
         run.status = "running"  # on disk it stays "queued" until it ends (one rewrite fewer)
         run.started = time.monotonic()
@@ -428,21 +432,15 @@ class RunManager:
     async def _go(self, run: Run) -> None:
         plan = run.plan
         assert plan is not None
+        if run.sent is None:
+            self._hand_over(run)
         if run.sent is not None:
             assert self.workers is not None
             got = await self.workers.outcome(run.id, run.sent)
         else:
             self._started(run)
-            if self.workers is not None and self.workers.takes(plan.vlm):
-                got = await self.workers.outcome(
-                    run.id,
-                    self.workers.dispatch(
-                        run.id, plan, run.folder, run.report, self._on_event(run)
-                    ),
-                )
-            else:
-                vlm = self.pool.get(plan.vlm, plan.judge, plan.config.seed)
-                got = await run_plan(run.id, plan, vlm, run.folder, run.report, self._on_event(run))
+            vlm = self.pool.get(plan.vlm, plan.judge, plan.config.seed)
+            got = await run_plan(run.id, plan, vlm, run.folder, run.report, self._on_event(run))
         action, pixel, usage, wall = got["action"], got["pixel"], got["usage"], got["wall_s"]
         run.answer = {"action": action, "pixel": list(pixel)}
         run.usage = usage.to_dict()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -11,7 +12,7 @@ import numpy as np
 from pivot_vlm.marks import Mark
 from pivot_vlm.usage import Usage
 
-__all__ = ["CallRecord", "image_suffix"]
+__all__ = ["CallRecord", "call_text", "image_suffix"]
 
 
 def image_suffix(data: bytes) -> str:
@@ -81,3 +82,10 @@ class CallRecord:
             "stage": self.stage,
             "view": None if self.view is None else [float(v) for v in self.view],
         }
+
+
+def call_text(call: CallRecord | Mapping[str, Any]) -> bytes:
+    """A call's compact trace.json text: ``json.dumps`` of its dict (of the record's, for a
+    :class:`CallRecord`)."""
+    doc = call.to_dict() if isinstance(call, CallRecord) else call
+    return json.dumps(doc).encode("ascii")

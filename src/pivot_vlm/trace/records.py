@@ -27,7 +27,7 @@ from typing import IO, Any
 
 from PIL import Image
 
-from pivot_vlm.trace.call import CallRecord, image_suffix
+from pivot_vlm.trace.call import CallRecord, call_text, image_suffix
 from pivot_vlm.trace.reading import load_trace
 from pivot_vlm.trace.schema import CALL_LISTS, SCHEMA
 from pivot_vlm.trace.spool import CallChain, CallList, CallSequence, Spool, write_error
@@ -290,7 +290,7 @@ def _dump_trace(head: Mapping[str, Any], out: IO[bytes], *, compact: bool) -> No
             if isinstance(value, CallList):
                 texts: Iterable[bytes] = value.texts()
             else:
-                texts = (json.dumps(_call_dict(r)).encode("ascii") for r in value)
+                texts = (call_text(r) for r in value)
             out.write(b"[")
             for i, text in enumerate(texts):
                 if i:
@@ -300,10 +300,6 @@ def _dump_trace(head: Mapping[str, Any], out: IO[bytes], *, compact: bool) -> No
                 out.write(text)
             out.write(b"]" if compact else b"\n ]")
     out.write(b"}" if compact else b"\n}")
-
-
-def _call_dict(record: CallRecord | Mapping[str, Any]) -> Mapping[str, Any]:
-    return record.to_dict() if isinstance(record, CallRecord) else record
 
 
 def _save_png(job: tuple[Image.Image, Path]) -> None:

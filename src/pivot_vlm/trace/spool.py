@@ -4,7 +4,6 @@ calls (:class:`CallList`), and several lists read as one (:class:`CallChain`).""
 
 from __future__ import annotations
 
-import json
 import operator
 import pickle
 import tempfile
@@ -16,7 +15,7 @@ from pathlib import Path
 from typing import IO, Any, overload
 
 from pivot_vlm.errors import PivotError
-from pivot_vlm.trace.call import CallRecord
+from pivot_vlm.trace.call import CallRecord, call_text
 
 __all__ = ["CallChain", "CallList", "CallSequence", "Spool", "write_error"]
 
@@ -242,9 +241,9 @@ class CallList(CallSequence):
     def _put_json(self, record: CallRecord) -> None:
         if self._json is None:
             self._json = Spool(self._spool.folder, counted=False)
-        text = json.dumps(record.to_dict())
-        comma = ", " if self._json.size else ""
-        at = self._json.put((comma + text).encode("ascii"))
+        text = call_text(record)
+        comma = b", " if self._json.size else b""
+        at = self._json.put(comma + text)
         self._json_at.extend((at + len(comma), len(text)))
 
     def texts(self) -> Iterator[bytes]:
@@ -255,7 +254,7 @@ class CallList(CallSequence):
             if kept is not None:
                 yield kept.get(self._json_at[2 * j], self._json_at[2 * j + 1])
             else:
-                yield json.dumps(self._at(j).to_dict()).encode("ascii")
+                yield call_text(self._at(j))
 
     def write_compact(self, out: IO[bytes]) -> None:
         """The records as trace.json's compact form writes them, comma-separated."""

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import io
 import json
 import signal
 import time
@@ -16,9 +15,8 @@ from typing import Any
 
 import httpx
 import pytest
-from PIL import Image
 
-from fakes.api import FINAL, Process, body, start_process, wait_calls, wait_status
+from fakes.api import FINAL, Process, body, png, start_process, wait_calls, wait_status
 from fakes.cli import cli
 from pivot_vlm import SimVLM
 from pivot_vlm.server.requests import RunRequest, plan
@@ -146,7 +144,7 @@ def test_a_new_run_sends_every_first_call_within_its_head_start(
         {"instruction": "the cup", "vlm": "sim", "config": {"parallel": 3},
          "truth": {"point": [40, 30]}}
     )  # fmt: skip
-    ready = plan(request, _png(), default_vlm=None, allow=("sim",), max_cost=None)
+    ready = plan(request, png(), default_vlm=None, allow=("sim",), max_cost=None)
     sent: list[int] = []
     complete = SimVLM.complete
 
@@ -167,12 +165,6 @@ def test_a_new_run_sends_every_first_call_within_its_head_start(
             await run
 
     asyncio.run(main())
-
-
-def _png() -> bytes:
-    out = io.BytesIO()
-    Image.linear_gradient("L").resize((96, 72)).convert("RGB").save(out, format="PNG")
-    return out.getvalue()
 
 
 def test_slots_go_to_the_waiting_runs_in_turn_and_none_is_lost() -> None:
@@ -207,7 +199,7 @@ def test_a_run_goes_to_its_worker_inside_submit_and_a_cut_one_is_cancelled_there
     later; one whose task is cancelled before it ever runs (a drain in that turn) gives its
     slot back and is cancelled in its worker, which delivers nothing more of it."""
     req = RunRequest.model_validate({k: v for k, v in body(config=SLOW).items() if k != "image"})
-    ready = plan(req, _png(), default_vlm=None, allow=("sim",), max_cost=None)
+    ready = plan(req, png(), default_vlm=None, allow=("sim",), max_cost=None)
 
     async def main() -> None:
         workers = WorkerPool(1, 0.05)
